@@ -6,7 +6,6 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 from scipy.linalg import polar
-from scipy.spatial.transform import Rotation
 
 from .faces import FACE_VECTORS, FACES, detect_face
 from .model import AccelBiasScale, Estimate, GravityMatrix, StaticCapture
@@ -81,7 +80,14 @@ def polar_tilt(G: np.ndarray) -> tuple[np.ndarray, float, float]:
     u, _ = polar(G)
     if np.linalg.det(u) <= 0:
         raise ValueError("gravity matrix has an improper orthogonal factor (mirrored faces?)")
-    return u, float(Rotation.from_matrix(u).magnitude() * 180.0 / np.pi), float(np.linalg.norm(G - u))
+    return u, rotation_angle_deg(u), float(np.linalg.norm(G - u))
+
+
+def rotation_angle_deg(u: np.ndarray) -> float:
+    """Angle of a rotation matrix, atan2(sin, cos) form: arccos((tr - 1) / 2) loses half the digits near 0,
+    which would ruin the finite-difference derivative of a ~2 deg tilt."""
+    sin_axis = np.array([u[2, 1] - u[1, 2], u[0, 2] - u[2, 0], u[1, 0] - u[0, 1]]) / 2.0
+    return float(np.degrees(np.arctan2(np.linalg.norm(sin_axis), (np.trace(u) - 1.0) / 2.0)))
 
 
 def _linear_sigma(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, sx: np.ndarray) -> np.ndarray:

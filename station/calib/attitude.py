@@ -16,7 +16,9 @@ def roll_pitch(a: np.ndarray) -> np.ndarray:
     """
     v = np.asarray(a, dtype=float)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    roll = np.degrees(np.arctan2(-y, -z))
+    # "+ 0.0" turns -0.0 into +0.0: exact-zero inputs then give roll = +180 upside down and roll = 0 at
+    # pitch +-90 (where roll is undefined), instead of a sign that depends on how a zero was produced.
+    roll = np.degrees(np.arctan2(-y + 0.0, -z + 0.0))
     pitch = np.degrees(np.arctan2(x, np.hypot(y, z)))
     return np.stack([roll, pitch], axis=-1)
 
