@@ -1,0 +1,105 @@
+"""The hash chain's canonical form: what exactly is hashed for a run and for an audit event.
+
+Runs and audit events share one sequence (`seq`, 1, 2, 3, ... across both tables). Each row stores
+`prev_hash` (the previous row's `row_hash`, or GENESIS) and
+`row_hash = sha256(canonical_json({"table", "seq", "prev_hash", "content"}))`, where a run's content includes
+its measurements and parameters in order. The same functions hash on write, in the bulk loader and in verify,
+so any value read back differently from how it was written shows up as an alteration.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterable, Mapping
+from datetime import UTC, datetime
+from typing import Any
+from uuid import UUID
+
+GENESIS = "0" * 64
+
+RUN_FIELDS = (
+    "run_id",
+    "serial",
+    "product",
+    "attempt",
+    "station",
+    "bay",
+    "slot",
+    "operator",
+    "recipe_name",
+    "recipe_version",
+    "recipe_sha256",
+    "software_version",
+    "fixture_id",
+    "started_at",
+    "ended_at",
+    "outcome",
+    "failure_code",
+    "failure_message",
+    "mcap_path",
+    "mcap_sha256",
+    "mcap_size",
+    "stored_at",
+)
+MEASUREMENT_FIELDS = ("name", "value", "unit", "low", "high", "outcome")
+PARAMETER_FIELDS = ("name", "source", "value", "sigma", "unit")
+AUDIT_FIELDS = ("event_id", "at", "actor", "action", "target_table", "target_id", "before", "after")
+FLOAT_FIELDS = frozenset({"value", "low", "high", "sigma"})
+INT_FIELDS = frozenset({"attempt", "slot", "mcap_size"})
+
+
+def ts(value: datetime) -> str:
+    """Microsecond UTC text: both engines keep microseconds, so this survives the round trip exactly."""
+    return value.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def norm(name: str, value: Any) -> Any:
+    if value is None:
+        return None
+    if isinstance(value, UUID):
+        return str(value)
+    if isinstance(value, datetime):
+        return ts(value)
+    if name in FLOAT_FIELDS:
+        # + 0.0 turns -0.0 into 0.0: SQLite stores integral REALs as integers and loses the sign of zero.
+        return float(value) + 0.0
+    if name in INT_FIELDS:
+        return int(value)
+    return value
+
+
+def canonical_json(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+
+
+def sha256_hex(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _pick(row: Mapping[str, Any], fields: Iterable[str]) -> dict[str, Any]:
+    return {f: norm(f, row.get(f)) for f in fields}
+
+
+def run_content(
+    run: Mapping[str, Any], measurements: Iterable[Mapping[str, Any]], parameters: Iterable[Mapping[str, Any]]
+) -> dict[str, Any]:
+    content = _pick(run, RUN_FIELDS)
+    content["measurements"] = [_pick(m, MEASUREMENT_FIELDS) for m in measurements]
+    content["parameters"] = [_pick(p, PARAMETER_FIELDS) for p in parameters]
+    return content
+
+
+def audit_content(event: Mapping[str, Any]) -> dict[str, Any]:
+    return _pick(event, AUDIT_FIELDS)
+
+
+def row_hash(table: str, seq: int, prev_hash: str, content: Mapping[str, Any]) -> str:
+    return sha256_hex(
+        canonical_json({"table": table, "seq": int(seq), "prev_hash": prev_hash, "content": content})
+    )
+
+
+def head_digest(seq: int, hash_: str) -> str:
+    """The text kept outside the database: enough to prove later that the chain still contains this row."""
+    return f"{int(seq)}:{hash_}"

@@ -1,0 +1,269 @@
+"""Read-side queries: runs by serial and by filter, complete records, yields, failure Pareto, statistics.
+
+All take an open Connection (`store.engine.connect()`), so the dashboard can use them in its own transactions.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import uuid
+from collections import Counter
+from dataclasses import dataclass
+from datetime import datetime
+from types import SimpleNamespace
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Connection
+
+from db import chain
+from db.models import RunRecord
+from db.schema import audit_events, dispositions, measurements, parameters, runs
+from db.status import effective_outcomes
+
+
+@dataclass(frozen=True)
+class RunFilter:
+    serial: str | None = None
+    since: datetime | None = None  # started_at >= since
+    until: datetime | None = None  # started_at < until
+    station: str | None = None
+    recipe: str | None = None
+    outcome: str | None = None  # the run's recorded outcome
+
+    def clauses(self, t: sa.Table = runs) -> list:
+        c = []
+        for col, val in (
+            ("serial", self.serial),
+            ("station", self.station),
+            ("recipe_name", self.recipe),
+            ("outcome", self.outcome),
+        ):
+            if val is not None:
+                c.append(t.c[col] == val)
+        if self.since is not None:
+            c.append(t.c.started_at >= self.since)
+        if self.until is not None:
+            c.append(t.c.started_at < self.until)
+        return c
+
+
+def find_runs(conn: Connection, f: RunFilter, limit: int | None = None) -> list:
+    q = sa.select(runs).where(*f.clauses()).order_by(runs.c.started_at, runs.c.seq)
+    return conn.execute(q.limit(limit) if limit else q).mappings().all()
+
+
+def runs_by_serial(conn: Connection, serial: str) -> list[dict]:
+    """Every attempt of one unit, oldest first, each as a complete record."""
+    rows = (
+        conn.execute(sa.select(runs).where(runs.c.serial == serial).order_by(runs.c.attempt)).mappings().all()
+    )
+    return [complete_record(conn, r) for r in rows]
+
+
+def _children(conn: Connection, table: sa.Table, run_id: uuid.UUID) -> list[dict]:
+    q = sa.select(table).where(table.c.run_id == run_id).order_by(table.c.idx)
+    return [{k: v for k, v in r.items() if k not in ("run_id", "idx")} for r in conn.execute(q).mappings()]
+
+
+def load_record(conn: Connection, run_id: uuid.UUID) -> RunRecord | None:
+    """The RunRecord as the station gave it (store-and-forward re-sends exactly this)."""
+    r = conn.execute(sa.select(runs).where(runs.c.run_id == run_id)).mappings().first()
+    if r is None:
+        return None
+    fields = {k: r[k] for k in RunRecord.model_fields if k in r}
+    return RunRecord(
+        **fields,
+        measurements=_children(conn, measurements, run_id),
+        parameters=_children(conn, parameters, run_id),
+    )
+
+
+def complete_record(conn: Connection, r: Any) -> dict:
+    """JSON-ready: run fields, measurements, parameters, dispositions, audit, chain, artifact hashes."""
+    run_id = r["run_id"]
+    out = {k: chain.norm(k, r[k]) for k in chain.RUN_FIELDS}
+    out["chain"] = {"seq": r["seq"], "prev_hash": r["prev_hash"], "row_hash": r["row_hash"]}
+    out["artifacts"] = {"mcap": {"path": r["mcap_path"], "sha256": r["mcap_sha256"], "size": r["mcap_size"]}}
+    out["measurements"] = _children(conn, measurements, run_id)
+    out["parameters"] = _children(conn, parameters, run_id)
+    disp = (
+        conn.execute(
+            sa.select(dispositions)
+            .join(audit_events, audit_events.c.event_id == dispositions.c.audit_event_id)
+            .where(dispositions.c.run_id == run_id)
+            .order_by(audit_events.c.seq)
+        )
+        .mappings()
+        .all()
+    )
+    out["dispositions"] = [
+        {k: (chain.norm(k, v) if k != "details" else (json.loads(v) if v else None)) for k, v in d.items()}
+        for d in disp
+    ]
+    this = SimpleNamespace(run_id=run_id, outcome=r["outcome"])
+    out["effective_outcome"] = effective_outcomes([this], [SimpleNamespace(**d) for d in disp])[run_id]
+    audit = (
+        conn.execute(
+            sa.select(audit_events)
+            .where(audit_events.c.target_table == "runs", audit_events.c.target_id == str(run_id))
+            .order_by(audit_events.c.seq)
+        )
+        .mappings()
+        .all()
+    )
+    out["audit"] = [
+        {
+            **{k: chain.norm(k, a[k]) for k in ("event_id", "seq", "at", "actor", "action", "row_hash")},
+            "before": json.loads(a["before"]) if a["before"] else None,
+            "after": json.loads(a["after"]) if a["after"] else None,
+        }
+        for a in audit
+    ]
+    return out
+
+
+def yields(conn: Connection, f: RunFilter) -> dict:
+    """First-pass and final yield of the units whose *first* attempt matches the filter.
+
+    First pass: attempt 1 passed. Final: the latest attempt's effective outcome is PASS (after overrides) and
+    the unit was not scrapped."""
+    first = runs.alias("first")
+    last = runs.alias("last")
+    latest_attempt = sa.select(sa.func.max(runs.c.attempt)).where(runs.c.serial == first.c.serial)
+    latest_attempt = latest_attempt.correlate(first).scalar_subquery()
+    q = (
+        sa.select(first.c.serial, first.c.outcome.label("first_outcome"), last.c.run_id, last.c.outcome)
+        .select_from(first)
+        .join(last, sa.and_(last.c.serial == first.c.serial, last.c.attempt == latest_attempt))
+        .where(first.c.attempt == 1, *f.clauses(first))
+    )
+    rows = conn.execute(q).all()
+    dq = (
+        sa.select(
+            dispositions.c.serial, dispositions.c.run_id, dispositions.c.kind, dispositions.c.new_outcome
+        )
+        .join(first, sa.and_(first.c.serial == dispositions.c.serial, first.c.attempt == 1))
+        .join(audit_events, audit_events.c.event_id == dispositions.c.audit_event_id)
+        .where(*f.clauses(first))
+        .order_by(audit_events.c.seq)
+    )
+    by_serial: dict[str, list] = {}
+    for d in conn.execute(dq):
+        by_serial.setdefault(d.serial, []).append(d)
+    units = len(rows)
+    fp = sum(1 for r in rows if r.first_outcome == "PASS")
+    final = 0
+    for r in rows:
+        ds = by_serial.get(r.serial, [])
+        if not any(d.kind == "scrap" for d in ds) and effective_outcomes([r], ds)[r.run_id] == "PASS":
+            final += 1
+    return {
+        "units": units,
+        "first_pass": fp,
+        "final_pass": final,
+        "first_pass_yield": fp / units if units else None,
+        "final_yield": final / units if units else None,
+    }
+
+
+def failure_pareto(conn: Connection, f: RunFilter) -> list[dict]:
+    """Failure codes of non-passing runs, most frequent first, with cumulative share."""
+    code = sa.func.coalesce(runs.c.failure_code, "(none)").label("code")
+    where = f.clauses() + ([] if f.outcome else [runs.c.outcome != "PASS"])
+    q = sa.select(code, sa.func.count().label("n")).where(*where).group_by(code).order_by(sa.desc("n"), code)
+    rows = conn.execute(q).all()
+    total, cum, out = sum(r.n for r in rows), 0, []
+    for r in rows:
+        cum += r.n
+        out.append({"code": r.code, "count": r.n, "share": r.n / total, "cumulative": cum / total})
+    return out
+
+
+def _stats(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str, ...]) -> dict:
+    """n, mean and sample σ per key, in two passes (a one-pass Σx² loses σ for values like 1.0001 ± 1e-5)."""
+    base = (
+        sa.select(*(table.c[k] for k in keys), table.c.value)
+        .join(runs, runs.c.run_id == table.c.run_id)
+        .where(table.c.value.is_not(None), *f.clauses())
+        .subquery()
+    )
+    g = [base.c[k] for k in keys]
+    agg = (
+        sa.select(*g, sa.func.count().label("n"), sa.func.avg(base.c.value).label("mean"))
+        .group_by(*g)
+        .subquery()
+    )
+    dev = base.c.value - agg.c.mean
+    q = sa.select(
+        *(agg.c[k] for k in keys),
+        agg.c.n,
+        agg.c.mean,
+        sa.func.sum(dev * dev).label("ss"),
+        sa.func.min(base.c.value).label("lo"),
+        sa.func.max(base.c.value).label("hi"),
+    )
+    q = q.join_from(agg, base, sa.and_(*(agg.c[k] == base.c[k] for k in keys))).group_by(
+        *(agg.c[k] for k in keys)
+    )
+    q = q.group_by(agg.c.n, agg.c.mean)
+    out = {}
+    for r in conn.execute(q):
+        sigma = math.sqrt(r.ss / (r.n - 1)) if r.n > 1 else None
+        out[tuple(getattr(r, k) for k in keys)] = {
+            "n": r.n,
+            "mean": float(r.mean),
+            "sigma": sigma,
+            "min": r.lo,
+            "max": r.hi,
+        }
+    return out
+
+
+def _limits(conn: Connection, f: RunFilter) -> dict[str, tuple]:
+    q = (
+        sa.select(measurements.c.name, measurements.c.low, measurements.c.high, sa.func.count().label("n"))
+        .join(runs, runs.c.run_id == measurements.c.run_id)
+        .where(*f.clauses())
+        .group_by(measurements.c.name, measurements.c.low, measurements.c.high)
+    )
+    seen: dict[str, Counter] = {}
+    for r in conn.execute(q):
+        seen.setdefault(r.name, Counter())[(r.low, r.high)] += r.n
+    # The most used limits; `limits_vary` flags a population that was judged against several recipes' limits.
+    return {name: (*c.most_common(1)[0][0], len(c) > 1) for name, c in seen.items()}
+
+
+def cpk(mean: float, sigma: float | None, low: float | None, high: float | None) -> float | None:
+    if not sigma or (low is None and high is None):
+        return None
+    sides = [(high - mean) if high is not None else math.inf, (mean - low) if low is not None else math.inf]
+    return min(sides) / (3 * sigma)
+
+
+def _with_limits(stats: dict, limits: dict, keys: tuple[str, ...]) -> list[dict]:
+    out = []
+    for key, s in sorted(stats.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        low, high, vary = limits.get(key[0], (None, None, False))
+        out.append(
+            {
+                **dict(zip(keys, key, strict=True)),
+                **s,
+                "low": low,
+                "high": high,
+                "limits_vary": vary,
+                "cpk": cpk(s["mean"], s["sigma"], low, high),
+            }
+        )
+    return out
+
+
+def parameter_stats(conn: Connection, f: RunFilter) -> list[dict]:
+    """Per (name, source): n, mean, σ, min, max and Cpk against the limits of the measurement of that name."""
+    keys = ("name", "source")
+    return _with_limits(_stats(conn, parameters, f, keys), _limits(conn, f), keys)
+
+
+def measurement_stats(conn: Connection, f: RunFilter) -> list[dict]:
+    return _with_limits(_stats(conn, measurements, f, ("name",)), _limits(conn, f), ("name",))

@@ -1,0 +1,134 @@
+"""Dashboard users, roles and API tokens. Passwords arrive already hashed (argon2, by the web layer); tokens
+are stored only as SHA-256 digests. Every change is an audit event (never with a hash in it)."""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+from datetime import datetime
+from typing import Any
+
+import sqlalchemy as sa
+
+from db import append
+from db.models import ROLES
+from db.schema import api_tokens, users
+
+_USER_VIEW = ("username", "role", "created_at", "disabled_at")
+
+
+def hash_token(token: str) -> str:
+    # Tokens are 256-bit random strings, so a fast hash is enough (unlike passwords, they cannot be guessed).
+    return hashlib.sha256(token.encode("utf-8")).hexdigest()
+
+
+def _view(row: Any) -> dict:
+    return {k: getattr(row, k) for k in _USER_VIEW}
+
+
+def _jsonable(d: dict) -> dict:
+    return {k: (v.isoformat() if isinstance(v, datetime) else v) for k, v in d.items()}
+
+
+class UsersMixin:
+    """Mixed into RecordStore (needs self.engine and self.clock)."""
+
+    def create_user(self, username: str, role: str, password_hash: str, actor: str = "system") -> dict:
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        if not password_hash:
+            raise ValueError("password_hash is required (hash it with argon2 before calling)")
+        now = self.clock()
+        with self.engine.begin() as conn:
+            if conn.execute(sa.select(users.c.username).where(users.c.username == username)).first():
+                raise ValueError(f"user {username!r} already exists")
+            conn.execute(
+                users.insert().values(
+                    username=username, role=role, password_hash=password_hash, created_at=now
+                )
+            )
+            after = {"username": username, "role": role}
+            append.append_audit(conn, now, actor, "user.create", "users", username, None, after)
+        return self.get_user(username)
+
+    def get_user(self, username: str) -> dict | None:
+        """The user's public fields plus `password_hash` (for the web layer to verify against)."""
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(users).where(users.c.username == username)).first()
+        return None if row is None else {**_view(row), "password_hash": row.password_hash}
+
+    def list_users(self) -> list[dict]:
+        with self.engine.connect() as conn:
+            return [_view(r) for r in conn.execute(sa.select(users).order_by(users.c.username))]
+
+    def _change_user(self, username: str, actor: str, action: str, values: dict, audit_after: dict) -> dict:
+        now = self.clock()
+        with self.engine.begin() as conn:
+            row = conn.execute(sa.select(users).where(users.c.username == username)).first()
+            if row is None:
+                raise KeyError(f"no user {username!r}")
+            conn.execute(users.update().where(users.c.username == username).values(**values))
+            before = {k: v for k, v in _jsonable(_view(row)).items() if k in audit_after}
+            append.append_audit(conn, now, actor, action, "users", username, before, audit_after)
+        return self.get_user(username)
+
+    def set_user_role(self, username: str, role: str, actor: str) -> dict:
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        return self._change_user(username, actor, "user.role", {"role": role}, {"role": role})
+
+    def set_password_hash(self, username: str, password_hash: str, actor: str) -> dict:
+        return self._change_user(username, actor, "user.password", {"password_hash": password_hash}, {})
+
+    def disable_user(self, username: str, actor: str) -> dict:
+        now = self.clock()
+        return self._change_user(
+            username, actor, "user.disable", {"disabled_at": now}, {"disabled_at": now.isoformat()}
+        )
+
+    def create_api_token(
+        self, username: str, label: str, actor: str, expires_at: datetime | None = None
+    ) -> str:
+        """Returns the token once; only its SHA-256 is stored."""
+        token = secrets.token_urlsafe(32)
+        digest = hash_token(token)
+        now = self.clock()
+        with self.engine.begin() as conn:
+            if conn.execute(sa.select(users.c.username).where(users.c.username == username)).first() is None:
+                raise KeyError(f"no user {username!r}")
+            conn.execute(
+                api_tokens.insert().values(
+                    token_sha256=digest, username=username, label=label, created_at=now, expires_at=expires_at
+                )
+            )
+            after = {"label": label, "token_sha256_prefix": digest[:12]}
+            append.append_audit(conn, now, actor, "token.create", "users", username, None, after)
+        return token
+
+    def token_user(self, token: str) -> dict | None:
+        """The user a presented token belongs to, if the token is valid (not revoked, expired or disabled)."""
+        now = self.clock()
+        with self.engine.connect() as conn:
+            row = conn.execute(
+                sa.select(users, api_tokens.c.expires_at, api_tokens.c.revoked_at)
+                .join(api_tokens, api_tokens.c.username == users.c.username)
+                .where(api_tokens.c.token_sha256 == hash_token(token))
+            ).first()
+        if row is None or row.revoked_at is not None or row.disabled_at is not None:
+            return None
+        if row.expires_at is not None and row.expires_at <= now:
+            return None
+        return _view(row)
+
+    def revoke_api_token(self, token: str, actor: str) -> None:
+        digest = hash_token(token)
+        now = self.clock()
+        with self.engine.begin() as conn:
+            row = conn.execute(sa.select(api_tokens).where(api_tokens.c.token_sha256 == digest)).first()
+            if row is None:
+                raise KeyError("unknown token")
+            conn.execute(
+                api_tokens.update().where(api_tokens.c.token_sha256 == digest).values(revoked_at=now)
+            )
+            after = {"label": row.label, "token_sha256_prefix": digest[:12]}
+            append.append_audit(conn, now, actor, "token.revoke", "users", row.username, None, after)

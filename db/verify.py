@@ -1,0 +1,211 @@
+"""Walk the hash chain (runs and audit events in seq order) and name the first row that is not as written.
+
+For each row: is its stored hash the hash of its content (else *altered*), is it chained to the row before it
+(else *reordered* if the row it was chained to is elsewhere in the table, *missing* if the sequence has a
+gap, or *altered* if the predecessor was re-hashed)? Then the dispositions are compared with the audit
+events that recorded them, and an exported head (`seq:hash`) is checked to still be in the chain, which is
+what catches rows removed from the end or a chain rewritten from some point on.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Connection
+
+from db import chain
+from db.models import ChainHead
+from db.schema import audit_events, dispositions, measurements, parameters, runs
+
+BATCH = 2000
+
+
+@dataclass
+class Problem:
+    kind: str  # altered | missing | reordered
+    table: str | None
+    seq: int | None
+    row_id: str | None
+    detail: str
+
+    def __str__(self) -> str:
+        where = f"{self.table or 'chain'} seq {self.seq}" + (f" ({self.row_id})" if self.row_id else "")
+        return f"{self.kind.upper()}: {where}: {self.detail}"
+
+
+@dataclass
+class VerifyResult:
+    rows: int = 0
+    runs: int = 0
+    audit_events: int = 0
+    head: ChainHead | None = None
+    problem: Problem | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.problem is None
+
+
+def _children(conn: Connection, table: sa.Table, lo: int, hi: int) -> dict:
+    out: dict = defaultdict(list)
+    q = (
+        sa.select(table)
+        .join(runs, runs.c.run_id == table.c.run_id)
+        .where(runs.c.seq >= lo, runs.c.seq < hi)
+        .order_by(runs.c.seq, table.c.idx)
+    )
+    for row in conn.execute(q).mappings():
+        out[row["run_id"]].append(row)
+    return out
+
+
+def _chain_rows(conn: Connection, lo: int, hi: int):
+    """(seq, table, row_id, prev_hash, row_hash, content) for lo <= seq < hi, in seq order."""
+    meas, pars = _children(conn, measurements, lo, hi), _children(conn, parameters, lo, hi)
+    rows = []
+    for r in conn.execute(sa.select(runs).where(runs.c.seq >= lo, runs.c.seq < hi)).mappings():
+        content = chain.run_content(r, meas.get(r["run_id"], ()), pars.get(r["run_id"], ()))
+        rows.append((r["seq"], "runs", str(r["run_id"]), r["prev_hash"], r["row_hash"], content))
+    for a in conn.execute(
+        sa.select(audit_events).where(audit_events.c.seq >= lo, audit_events.c.seq < hi)
+    ).mappings():
+        rows.append(
+            (
+                a["seq"],
+                "audit_events",
+                str(a["event_id"]),
+                a["prev_hash"],
+                a["row_hash"],
+                chain.audit_content(a),
+            )
+        )
+    rows.sort(key=lambda x: (x[0], x[1]))
+    return rows
+
+
+def _find_hash(conn: Connection, h: str) -> tuple[str, int] | None:
+    for t in (runs, audit_events):
+        seq = conn.execute(sa.select(t.c.seq).where(t.c.row_hash == h)).scalar()
+        if seq is not None:
+            return t.name, seq
+    return None
+
+
+def _seq_bounds(conn: Connection) -> tuple[int, int]:
+    lo, hi = [], []
+    for t in (runs, audit_events):
+        a, b = conn.execute(sa.select(sa.func.min(t.c.seq), sa.func.max(t.c.seq))).one()
+        if a is not None:
+            lo.append(a)
+            hi.append(b)
+    return (min(lo), max(hi)) if lo else (1, 0)
+
+
+def _walk(conn: Connection, res: VerifyResult, hashes: dict[int, str]) -> None:
+    lo, hi = _seq_bounds(conn)
+    expected, prev, prev_row = 1, chain.GENESIS, None
+    for start in range(min(lo, 1), hi + 1, BATCH):
+        for seq, table, rid, stored_prev, stored_hash, content in _chain_rows(conn, start, start + BATCH):
+            here = (table, seq, rid)
+            if seq > expected:
+                res.problem = Problem(
+                    "missing",
+                    None,
+                    expected,
+                    None,
+                    f"seq {expected}..{seq - 1} absent; next present is {table} seq {seq} ({rid})",
+                )
+                return
+            if seq < expected:
+                res.problem = Problem("reordered", *here, f"seq {seq} appears again after seq {expected - 1}")
+                return
+            self_ok = chain.row_hash(table, seq, stored_prev, content) == stored_hash
+            if stored_prev != prev:
+                found = _find_hash(conn, stored_prev)
+                if found is not None:
+                    detail = (
+                        f"it was chained after {found[0]} seq {found[1]}, which is now elsewhere in the order"
+                    )
+                    res.problem = Problem("reordered", *here, detail)
+                elif not self_ok or prev_row is None:
+                    res.problem = Problem("altered", *here, "its content or chain link differs from its hash")
+                else:
+                    res.problem = Problem(
+                        "altered",
+                        *prev_row,
+                        f"differs from the row seq {seq} was chained to (re-hashed after edit)",
+                    )
+                return
+            if not self_ok:
+                res.problem = Problem("altered", *here, "its content no longer matches its stored hash")
+                return
+            if seq in hashes:
+                hashes[seq] = stored_hash
+            res.rows += 1
+            res.runs += table == "runs"
+            res.audit_events += table == "audit_events"
+            expected, prev, prev_row = seq + 1, stored_hash, here
+    if res.rows:
+        res.head = ChainHead(seq=expected - 1, row_hash=prev, table=prev_row[0], row_id=prev_row[2])
+
+
+def _check_dispositions(conn: Connection, res: VerifyResult) -> None:
+    from db.store import disposition_content
+
+    q = sa.select(dispositions, audit_events.c.after, audit_events.c.seq).join(
+        audit_events, audit_events.c.event_id == dispositions.c.audit_event_id, isouter=True
+    )
+    for d in conn.execute(q.order_by(audit_events.c.seq)).mappings():
+        row = dict(d)
+        row["details"] = None if d["details"] is None else json.loads(d["details"])
+        if d["after"] is None or json.loads(d["after"]) != disposition_content(row):
+            res.problem = Problem(
+                "altered",
+                "dispositions",
+                d["seq"],
+                str(d["disposition_id"]),
+                "the disposition differs from the audit event that recorded it",
+            )
+            return
+
+
+def parse_head(text: str) -> tuple[int, str]:
+    seq, _, h = text.strip().partition(":")
+    if not seq.isdigit() or len(h) != 64:
+        raise ValueError(f"expected a head as SEQ:SHA256, got {text!r}")
+    return int(seq), h
+
+
+def verify_chain(conn: Connection, expect_head: str | None = None) -> VerifyResult:
+    res = VerifyResult()
+    want = parse_head(expect_head) if expect_head else None
+    hashes: dict[int, str] = {want[0]: ""} if want else {}
+    _walk(conn, res, hashes)
+    if res.problem is None:
+        _check_dispositions(conn, res)
+    if res.problem is None and want is not None:
+        seq, h = want
+        if res.head is None or res.head.seq < seq:
+            res.problem = Problem(
+                "missing",
+                None,
+                seq,
+                None,
+                f"the exported head is seq {seq} but the chain ends at "
+                f"{res.head.seq if res.head else 0}: rows were removed from the end",
+            )
+        elif hashes.get(seq) != h:
+            res.problem = Problem(
+                "altered",
+                None,
+                seq,
+                None,
+                "the row at the exported head's seq has another hash: the chain was rewritten",
+            )
+        else:
+            res.notes.append(f"exported head seq {seq} is intact")
+    return res
