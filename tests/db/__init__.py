@@ -1,0 +1,1 @@
+"""Tests of the records store (db/), each on SQLite and on PostgreSQL."""

@@ -1,0 +1,49 @@
+"""A throw-away PostgreSQL database per test, on the server at 127.0.0.1:5432.
+
+`RECORDS_TEST_PG` may name another server/admin database (default: postgres@127.0.0.1:5432/postgres).
+When the server is unreachable the test fails if CI=true, else it is skipped with the reason.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+
+import psycopg
+import pytest
+from sqlalchemy.engine import make_url
+
+
+def admin_url() -> str:
+    return os.environ.get("RECORDS_TEST_PG", "postgresql://postgres@127.0.0.1:5432/postgres")
+
+
+def _connect():
+    u = make_url(admin_url())
+    return psycopg.connect(host=u.host, port=u.port or 5432, user=u.username, password=u.password,
+                           dbname=u.database or "postgres", connect_timeout=3, autocommit=True)  # fmt: skip
+
+
+def require_pg() -> None:
+    try:
+        _connect().close()
+    except psycopg.OperationalError as exc:
+        msg = f"PostgreSQL at {make_url(admin_url()).render_as_string()} is unreachable: {exc}".strip()
+        if os.environ.get("CI") == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+
+
+@contextlib.contextmanager
+def temp_database(prefix: str = "records_test"):
+    """Create a uniquely named database, yield its URL, drop it (even with sessions still attached)."""
+    require_pg()
+    name = f"{prefix}_{uuid.uuid4().hex[:12]}"
+    with _connect() as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield make_url(admin_url()).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with _connect() as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
