@@ -1,4 +1,4 @@
-"""Every records test takes `db_url`, parametrised over SQLite (a temp file) and PostgreSQL (a temp database)."""
+"""Every records test takes `db_url`, over SQLite (a temp file) and PostgreSQL (a temp database)."""
 
 from __future__ import annotations
 

@@ -26,16 +26,34 @@ def make_record(
     start = T0 + timedelta(minutes=minute)
     fail = outcome != "PASS"
     fields = dict(
-        run_id=uuid.uuid4(), serial=serial, station=station, bay="BAY-A", slot=2, operator="op.jane",
-        recipe_name=recipe, recipe_version="1.2", recipe_sha256=RECIPE_SHA, software_version="0.1.0",
-        fixture_id="FX-0007", started_at=start, ended_at=start + timedelta(seconds=95), outcome=outcome,
+        run_id=uuid.uuid4(),
+        serial=serial,
+        station=station,
+        bay="BAY-A",
+        slot=2,
+        operator="op.jane",
+        recipe_name=recipe,
+        recipe_version="1.2",
+        recipe_sha256=RECIPE_SHA,
+        software_version="0.1.0",
+        fixture_id="FX-0007",
+        started_at=start,
+        ended_at=start + timedelta(seconds=95),
+        outcome=outcome,
         failure_code=(failure_code or "ACCEL_BIAS") if fail else None,
         failure_message="accel.bias.x out of limits" if fail else None,
-        mcap_path=f"var/runs/{serial}.mcap", mcap_sha256=hashlib.sha256(serial.encode()).hexdigest(),
+        mcap_path=f"var/runs/{serial}.mcap",
+        mcap_sha256=hashlib.sha256(serial.encode()).hexdigest(),
         mcap_size=123456,
         measurements=[
-            Measurement(name="accel.bias.x", value=bias, unit="g", low=-0.01, high=0.01,
-                        outcome="FAIL" if fail else "PASS"),
+            Measurement(
+                name="accel.bias.x",
+                value=bias,
+                unit="g",
+                low=-0.01,
+                high=0.01,
+                outcome="FAIL" if fail else "PASS",
+            ),
             Measurement(name="gyro.noise", value=0.02, unit="dps", low=None, high=0.05, outcome="PASS"),
             Measurement(name="temp.final", value=None, unit="degC", outcome="SKIP"),
         ],
@@ -44,6 +62,6 @@ def make_record(
             Parameter(name="accel.bias.x", source="unit", value=bias * 0.9, unit="g"),
             Parameter(name="accel.G.0.1", source="host", value=-0.0, sigma=None),
         ],
-    )  # fmt: skip
+    )
     fields.update(overrides)
     return RunRecord(**fields)

@@ -21,8 +21,15 @@ def admin_url() -> str:
 
 def _connect():
     u = make_url(admin_url())
-    return psycopg.connect(host=u.host, port=u.port or 5432, user=u.username, password=u.password,
-                           dbname=u.database or "postgres", connect_timeout=3, autocommit=True)  # fmt: skip
+    return psycopg.connect(
+        host=u.host,
+        port=u.port or 5432,
+        user=u.username,
+        password=u.password,
+        dbname=u.database or "postgres",
+        connect_timeout=3,
+        autocommit=True,
+    )
 
 
 def require_pg() -> None:

@@ -1,4 +1,4 @@
-"""Tamper evidence: triggers refuse raw UPDATE/DELETE; with the triggers dropped, verify names the first bad row."""
+"""Tamper evidence: triggers refuse raw UPDATE/DELETE; without them, verify names the first bad row."""
 
 from __future__ import annotations
 
@@ -15,14 +15,22 @@ from db.schema import RECORD_TABLES, runs
 from db.store import RecordStore
 from tests.db.helpers import make_record
 
-ANY_COLUMN = {"units": "product", "runs": "outcome", "measurements": "unit", "parameters": "unit",
-              "audit_events": "actor", "dispositions": "actor"}  # fmt: skip
+ANY_COLUMN = {
+    "units": "product",
+    "runs": "outcome",
+    "measurements": "unit",
+    "parameters": "unit",
+    "audit_events": "actor",
+    "dispositions": "actor",
+}
 
 
 @pytest.fixture
 def filled(store):
     """seq 1-5 runs, 6 user.create, 7 disposition, 8 run."""
-    ids = [store.write_run(make_record(f"NTA00000{i}", "FAIL" if i == 2 else "PASS", i)).run_id for i in range(5)]
+    ids = [
+        store.write_run(make_record(f"NTA00000{i}", "FAIL" if i == 2 else "PASS", i)).run_id for i in range(5)
+    ]
     store.create_user("qe", "quality", "h", actor="admin")
     store.add_disposition(ids[2], "override", "qe", "retested offline", new_outcome="PASS")
     ids.append(store.write_run(make_record("NTA000009", "PASS", 20)).run_id)
@@ -76,8 +84,10 @@ def test_verify_finds_an_edited_measurement_in_its_run(filled):
     drop_triggers(store)
     with store.engine.begin() as conn:
         seq2 = conn.execute(sa.select(runs.c.run_id).where(runs.c.seq == 2)).scalar()
-        conn.execute(sa.text("UPDATE measurements SET value = 0.0 WHERE idx = 0 AND run_id = :r"),
-                     {"r": seq2.hex if store.dialect == "sqlite" else seq2})  # fmt: skip
+        conn.execute(
+            sa.text("UPDATE measurements SET value = 0.0 WHERE idx = 0 AND run_id = :r"),
+            {"r": seq2.hex if store.dialect == "sqlite" else seq2},
+        )
     p = problem(store)
     assert (p.kind, p.table, p.seq, p.row_id) == ("altered", "runs", 2, str(ids[1]))
 
@@ -102,8 +112,12 @@ def test_verify_finds_a_deleted_audit_event(filled):
 def test_verify_finds_reordered_runs(filled):
     store, ids = filled
     drop_triggers(store)
-    raw(store, "UPDATE runs SET seq = -1 WHERE seq = 2", "UPDATE runs SET seq = 2 WHERE seq = 3",
-        "UPDATE runs SET seq = 3 WHERE seq = -1")  # fmt: skip
+    raw(
+        store,
+        "UPDATE runs SET seq = -1 WHERE seq = 2",
+        "UPDATE runs SET seq = 2 WHERE seq = 3",
+        "UPDATE runs SET seq = 3 WHERE seq = -1",
+    )
     p = problem(store)
     assert (p.kind, p.table, p.seq, p.row_id) == ("reordered", "runs", 2, str(ids[2]))
 
@@ -158,10 +172,13 @@ def test_cli_verify_exit_code_head_file_and_message(filled, tmp_path):
 def _children(store, conn, run_id):
     from db.schema import measurements, parameters
 
-    return [conn.execute(sa.select(t).where(t.c.run_id == run_id).order_by(t.c.idx)).mappings().all()
-            for t in (measurements, parameters)]  # fmt: skip
+    return [
+        conn.execute(sa.select(t).where(t.c.run_id == run_id).order_by(t.c.idx)).mappings().all()
+        for t in (measurements, parameters)
+    ]
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "db.cli", "records", *args], capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "db.cli", "records", *args], capture_output=True, text=True, timeout=60
+    )
