@@ -231,11 +231,13 @@ class CalResultEvent:
     state: int  # the procedure state the command was issued in
     result: int
     detail: int  # face index (accel passes) or turn axis (0 x, 1 y); 0xFF when none
+    first_tick: int = 0  # the capture's first sample, so the host can find the very samples the unit used
+    count: int = 0  # samples captured (0 when rejected before capturing)
 
-    _ST = struct.Struct("<BBB")
+    _ST = struct.Struct("<BBBIH")
 
     def pack(self) -> bytes:
-        return self._ST.pack(self.state, self.result, self.detail)
+        return self._ST.pack(self.state, self.result, self.detail, self.first_tick & 0xFFFFFFFF, self.count)
 
     @classmethod
     def unpack(cls, payload: bytes) -> CalResultEvent:

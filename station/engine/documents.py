@@ -1,0 +1,118 @@
+"""The document stream of a run: start, descriptors, event pages, stop, delivered to subscribers that each
+read from their own queue. A lossless subscriber (recorder, records writer) gets an unbounded queue; a live
+view gets a bounded one that drops its oldest pages when it falls behind, so no subscriber blocks the engine."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Start:
+    run_uid: str
+    time: float  # wall clock, UNIX seconds
+    station: str
+    bay: str
+    operator: str
+    recipe: dict  # name, version, sha256
+    software_version: str
+    fixture_id: str
+    units: list[dict]  # slot, serial, port
+    kind: Literal["start"] = "start"
+
+
+@dataclass(frozen=True)
+class Descriptor:
+    """Declares a stream of event pages: its data keys with dtype, shape, unit and source. Maps one to one
+    onto an MCAP channel and its JSON schema."""
+
+    uid: str
+    name: str  # e.g. "unit/NTA0010001/samples", "gimbal", "steps", "io", "measurements"
+    data_keys: dict[str, dict]  # key -> {"dtype": "number"|"integer"|"string"|..., "shape": [], "unit": ..}
+    source: str = ""
+    kind: Literal["descriptor"] = "descriptor"
+
+
+@dataclass(frozen=True)
+class EventPage:
+    """A block of events of one descriptor: `data[key]` is a list with one value per event; `time` the
+    events' times (simulated/station seconds since the run's start)."""
+
+    descriptor: str
+    time: list[float]
+    data: dict[str, list[Any]]
+    kind: Literal["event_page"] = "event_page"
+
+
+@dataclass(frozen=True)
+class Stop:
+    run_uid: str
+    time: float
+    exit_status: str  # success | fail | error | abort
+    reason: str
+    results: dict = field(default_factory=dict)  # per-unit outcomes, measurements, parameters
+    kind: Literal["stop"] = "stop"
+
+
+Document = Start | Descriptor | EventPage | Stop
+
+
+class Subscription:
+    def __init__(self, name: str, maxsize: int = 0) -> None:
+        self.name = name
+        self.queue: asyncio.Queue[Document | None] = asyncio.Queue(maxsize)
+        self.dropped = 0
+
+    def offer(self, doc: Document) -> None:
+        if self.queue.maxsize and self.queue.full():
+            # a live view only wants the latest state: drop the oldest page, never a start or stop
+            try:
+                old = self.queue.get_nowait()
+                if old is not None and old.kind != "event_page":
+                    self.queue.put_nowait(old)
+                    return
+                self.dropped += 1
+            except asyncio.QueueEmpty:
+                pass
+        self.queue.put_nowait(doc)
+
+    async def __aiter__(self):
+        while (doc := await self.queue.get()) is not None:
+            yield doc
+
+
+class DocumentBus:
+    def __init__(self) -> None:
+        self._subs: list[Subscription] = []
+
+    def subscribe(self, name: str, maxsize: int = 0) -> Subscription:
+        sub = Subscription(name, maxsize)
+        self._subs.append(sub)
+        return sub
+
+    def unsubscribe(self, sub: Subscription) -> None:
+        if sub in self._subs:
+            self._subs.remove(sub)
+
+    def emit(self, doc: Document) -> None:
+        for sub in list(self._subs):
+            sub.offer(doc)
+
+    def close(self) -> None:
+        for sub in list(self._subs):
+            sub.queue.put_nowait(None)
+
+
+def new_uid() -> str:
+    return str(uuid.uuid4())
+
+
+def wall_time() -> float:
+    return time.time()

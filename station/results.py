@@ -1,0 +1,55 @@
+"""Measurements and outcomes, decided in one place: a step reports values; limits decide."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from enum import StrEnum
+
+
+class Outcome(StrEnum):
+    PASS = "PASS"
+    FAIL = "FAIL"
+    ERROR = "ERROR"  # the unit or the link misbehaved, so nothing could be judged
+    ABORTED = "ABORTED"
+    INTERRUPTED = "INTERRUPTED"  # the station died mid-run (recorded on restart)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    name: str
+    value: float | None
+    unit: str
+    low: float | None
+    high: float | None
+    outcome: str  # PASS | FAIL
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Parameter:
+    name: str  # e.g. accel.bias.x, accel.G.0.1
+    source: str  # "unit" (what the firmware reports) or "host" (the station's own estimate)
+    value: float
+    sigma: float | None
+    unit: str
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def judge(name: str, value: float | None, unit: str, low: float | None, high: float | None) -> Measurement:
+    """PASS when the value is a finite number inside [low, high] (either bound may be open)."""
+    ok = value is not None and math.isfinite(value)
+    if ok and low is not None and value < low:
+        ok = False
+    if ok and high is not None and value > high:
+        ok = False
+    return Measurement(name, None if value is None else float(value), unit, low, high,
+                       Outcome.PASS if ok else Outcome.FAIL)
+
+
+def first_failure(measurements: list[Measurement]) -> Measurement | None:
+    return next((m for m in measurements if m.outcome != Outcome.PASS), None)
