@@ -211,6 +211,8 @@ def _stats(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str, ...
     out = {}
     for r in conn.execute(q):
         sigma = math.sqrt(r.ss / (r.n - 1)) if r.n > 1 else None
+        if sigma is not None and sigma <= 1e-12 * abs(r.mean):
+            sigma = 0.0  # constant values: what is left is the rounding of the database's avg()
         out[tuple(getattr(r, k) for k in keys)] = {
             "n": r.n,
             "mean": float(r.mean),
