@@ -68,7 +68,5 @@ def test_any_record_round_trips_and_verifies(store, started, operator, message, 
     stored = store.write_run(rec)
     with store.engine.connect() as conn:
         back = load_record(conn, rec.run_id)
-    assert back.model_dump() == rec.model_copy(update={"attempt": stored.attempt}).model_dump() or _zeros(
-        back, rec
-    )
+    assert back == rec.model_copy(update={"attempt": stored.attempt})  # (-0.0 == 0.0, as for the hash)
     assert store.verify().ok
