@@ -1,0 +1,113 @@
+"""How long a plan takes, before anything moves: per step (for a progress bar) and in total, with a
+breakdown and a lower bound no station could beat."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from station.engine.plan import (
+    Calibrate,
+    Checkpoint,
+    Move,
+    Plan,
+    ReadBack,
+    Save,
+    Settle,
+    Step,
+    Turn,
+    VerifyPose,
+    VerifyTurn,
+)
+
+from .motion import DEFAULT_PROFILE, MotionProfile, axis_time
+
+# Fixed cost of each command beyond its capture or motion, in seconds. Estimates, to be replaced by measured
+# values from the records store once the station has run: a gimbal command is one Modbus write per axis plus a
+# poll loop (~20 Hz) that sees IN_POSITION on average half a period late; a calibration command is a serial
+# request, its ack, and the result frame after the unit's own computation; save is unlock + save (two round
+# trips, the unit writes its NVM); read back is one request whose answer is a whole calibration set; a verify
+# is host-side arithmetic on samples already streamed.
+OVERHEAD_S: dict[type, float] = {
+    Move: 0.15,
+    Turn: 0.15,
+    Calibrate: 0.2,
+    VerifyPose: 0.05,
+    VerifyTurn: 0.05,
+    Save: 0.2,
+    ReadBack: 0.1,
+    Settle: 0.0,
+    Checkpoint: 0.0,
+}
+START_POSE = (0.0, 0.0)  # the engine starts a run from the park pose (level)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    total: float
+    captures: float  # the units' 2 s captures and the verify windows
+    motion: float  # trapezoids at each step's velocity/accel (a move takes its slower axis)
+    settling: float
+    overhead: float  # fixed per-command costs (OVERHEAD_S)
+    lower_bound: float  # captures + the same path at the gimbal's maximum velocity/accel, no settle
+    step_seconds: tuple[float, ...]  # one per plan step, in order
+
+    def as_dict(self) -> dict:
+        return {
+            "total_s": self.total,
+            "captures_s": self.captures,
+            "motion_s": self.motion,
+            "settling_s": self.settling,
+            "overhead_s": self.overhead,
+            "lower_bound_s": self.lower_bound,
+            "step_s": list(self.step_seconds),
+        }
+
+
+def predict(plan: Plan, motion_profile: MotionProfile | None = None) -> Prediction:
+    prof = motion_profile or DEFAULT_PROFILE
+    pos = list(START_POSE)
+    captures = motion = fastest = settling = overhead = 0.0
+    per_step: list[float] = []
+    for step in plan.steps:
+        cap, mot, fast = _capture(step, plan), 0.0, 0.0
+        if isinstance(step, Move | Turn):
+            mot, fast, pos = _motion(step, pos, prof)
+        settle = step.seconds if isinstance(step, Settle) else 0.0
+        extra = OVERHEAD_S[type(step)]
+        captures, motion, fastest = captures + cap, motion + mot, fastest + fast
+        settling, overhead = settling + settle, overhead + extra
+        per_step.append(cap + mot + settle + extra)
+    return Prediction(
+        total=captures + motion + settling + overhead,
+        captures=captures,
+        motion=motion,
+        settling=settling,
+        overhead=overhead,
+        lower_bound=captures + fastest,
+        step_seconds=tuple(per_step),
+    )
+
+
+def _capture(step: Step, plan: Plan) -> float:
+    if isinstance(step, Calibrate):
+        return plan.capture_seconds
+    if isinstance(step, VerifyPose):
+        return step.seconds
+    return 0.0
+
+
+def _motion(step: Move | Turn, pos: list[float], prof: MotionProfile) -> tuple[float, float, list[float]]:
+    """(seconds as commanded, seconds at the gimbal's maxima, the pose after)."""
+    if isinstance(step, Move):
+        target = [step.outer, step.inner]
+    else:
+        k = 0 if step.axis == "x" else 1
+        target = list(pos)
+        target[k] += step.degrees
+    slow = fast = 0.0
+    for k, limits in enumerate((prof.outer, prof.inner)):
+        d = target[k] - pos[k]
+        # both axes run at once: the move lasts as long as its slower axis
+        slow = max(slow, axis_time(d, step.velocity, step.accel, limits))
+        fast = max(fast, axis_time(d, limits.max_velocity, limits.max_accel, limits))
+    return slow, fast, target
