@@ -11,7 +11,16 @@ import serial
 
 from station.protocol.framing import Frame, FrameParser, encode_frame
 from station.protocol.messages import (
-    CalData, CalResultEvent, Cmd, Content, Event, Identity, Resp, SampleBlock, Status, StreamStart,
+    CalData,
+    CalResultEvent,
+    Cmd,
+    Content,
+    Event,
+    Identity,
+    Resp,
+    SampleBlock,
+    Status,
+    StreamStart,
 )
 
 
@@ -29,8 +38,10 @@ class UnitClient:
         self.ser.close()
 
     def pump(self) -> None:
-        data = self.ser.read(65536)
-        for f in self.parser.feed(data):
+        chunks = []
+        while data := self.ser.read(65536):  # a pty hands out a few KiB per read: drain it
+            chunks.append(data)
+        for f in self.parser.feed(b"".join(chunks)):
             if f.type == Event.SAMPLES:
                 self.blocks.append(SampleBlock.unpack(f.payload))
             elif f.type == Event.CAL_RESULT:

@@ -1,0 +1,60 @@
+"""Tasks that run beside the steps: the stream pump (samples from every unit's buffer into the run's
+documents, and each unit's link health) and the gimbal monitor (alarm and e-stop bits raise faults)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+from station.results import Outcome
+
+log = logging.getLogger(__name__)
+PUMP_WALL_S = 0.05
+GIMBAL_POLL_S = 0.1  # on the fixture's clock
+
+
+async def stream_pump(engine) -> None:
+    while True:
+        pump_once(engine)
+        await asyncio.sleep(PUMP_WALL_S)
+
+
+def pump_once(engine) -> None:
+    for slot in engine.slots:
+        drv = slot.driver
+        if slot.serial is None or not getattr(drv, "is_open", False):
+            continue
+        new = drv.samples.since(slot.last_tick)
+        if len(new):
+            slot.chunks.append(new)
+            slot.last_tick = int(new["tick"][-1])
+            engine.units.emit_samples(slot, new)
+        if slot.active and not drv.link_ok:
+            slot.fail(Outcome.ERROR, "LINK_LOST", f"slot {slot.slot + 1}: the unit's link dropped "
+                      f"({drv.link_error or 'no frames'})")
+            log.warning("unit %s: link lost", slot.name)
+
+
+async def gimbal_monitor(engine) -> None:
+    failures = 0
+    while True:
+        try:
+            status = await engine.gimbal.read()
+            failures = 0
+        except Exception as exc:  # the driver already retried and reconnected
+            failures += 1
+            if failures >= 3:
+                engine.fault("GIMBAL_LINK", f"the gimbal does not answer: {exc}")
+                return
+            await engine.sleep(GIMBAL_POLL_S)
+            continue
+        engine.units.emit_gimbal(status)
+        for name, axis in (("outer", status.outer), ("inner", status.inner)):
+            if axis.estop:
+                engine.estop(f"the gimbal's {name} axis reports an emergency stop", send=False)
+                return
+            if axis.alarm:
+                engine.fault(f"GIMBAL_{axis.alarm_name}", f"the gimbal's {name} axis raised alarm "
+                             f"{axis.alarm_code} ({axis.alarm_name})")
+                return
+        await engine.sleep(GIMBAL_POLL_S)

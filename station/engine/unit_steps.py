@@ -1,0 +1,235 @@
+"""The engine's work on the plate's units: prepare, calibrate all at once, verification captures, judging,
+save and read-back, and the per-unit part of cleanup. One unit's failure never stops the others."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+import numpy as np
+
+from station import analysis
+from station.engine import documents as docs
+from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
+from station.engine.slots import UnitSlot
+from station.protocol.messages import FACES, TICK_HZ, CalResult, Content
+from station.results import Outcome, first_failure, judge
+
+log = logging.getLogger(__name__)
+STREAM_CONTENT = Content.RAW | Content.CAL | Content.EULER
+CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for its last samples
+
+
+class UnitSteps:
+    def __init__(self, engine) -> None:
+        self.e = engine
+
+    @property
+    def active(self) -> list[UnitSlot]:
+        return [s for s in self.e.slots if s.active]
+
+    async def _each(self, fn, slots: list[UnitSlot] | None = None) -> None:
+        """Run fn(slot) for every slot concurrently; a unit's exception fails that unit only."""
+        slots = self.active if slots is None else slots
+        results = await asyncio.gather(*(fn(s) for s in slots), return_exceptions=True)
+        for slot, res in zip(slots, results, strict=True):
+            if isinstance(res, BaseException) and not isinstance(res, asyncio.CancelledError):
+                code = "NO_RESPONSE" if "Timeout" in type(res).__name__ else "UNIT_ERROR"
+                slot.fail(Outcome.ERROR, code, f"slot {slot.slot + 1}: {type(res).__name__}: {res}")
+                log.warning("unit %s: %s", slot.name, res)
+
+    # ---- prepare -------------------------------------------------------------------------------------
+    async def prepare(self) -> None:
+        await self._each(self._prepare_one)
+
+    async def _prepare_one(self, slot: UnitSlot) -> None:
+        drv = slot.driver
+        await drv.open()
+        ident = await drv.identify()
+        slot.serial, slot.firmware = ident.serial, ident.firmware
+        if slot.expected_serial and ident.serial != slot.expected_serial:
+            slot.fail(Outcome.ERROR, "SERIAL_MISMATCH", f"slot {slot.slot + 1} was scanned as "
+                      f"{slot.expected_serial} but the unit identifies as {ident.serial}")
+            return
+        slot.previous_cal = _values(await drv.get_cal(1))
+        await drv.reboot()  # a fresh procedure, with the stored calibration active
+        await drv.stream_start(self.e.plan.stream_rate_hz, int(STREAM_CONTENT))
+        self._describe(slot)
+        self._emit(slot, "calibration", [{"which": "previous", **slot.previous_cal}])
+
+    # ---- calibration ---------------------------------------------------------------------------------
+    async def calibrate(self, step: Calibrate) -> None:
+        await self._each(lambda s: self._calibrate_one(s, step))
+
+    async def _calibrate_one(self, slot: UnitSlot, step: Calibrate) -> None:
+        for attempt in range(2):
+            ev = await slot.driver.calibrate()
+            window = analysis.Window("calibrate", ev.first_tick, ev.first_tick + max(ev.count, 1) - 1,
+                                     phase=step.phase, face=step.face, result=ev.result)
+            slot.windows.append(window)
+            self._emit(slot, "windows", [_window_dict(window)])
+            if ev.result == CalResult.OK:
+                if step.face and ev.detail < len(FACES) and FACES[ev.detail] != step.face:
+                    slot.fail(Outcome.FAIL, "FACE_MISMATCH", f"{step.phase}: the recipe put {step.face} up "
+                              f"but the unit saw {FACES[ev.detail]} (mounted wrongly in its slot?)")
+                return
+            if ev.result == CalResult.MOVED and attempt == 0:
+                continue  # a knock during the capture: capture again, once
+            name = CalResult(ev.result).name if ev.result in CalResult._value2member_map_ else str(ev.result)
+            where = f"{step.phase} {step.face or ''}".strip()
+            slot.fail(Outcome.FAIL, f"CAL_{name}", f"{where}: the unit rejected the calibration command "
+                      f"({name.lower().replace('_', ' ')})")
+            return
+
+    # ---- verification captures -----------------------------------------------------------------------
+    async def verify_pose(self, step: VerifyPose) -> None:
+        status = await self.e.gimbal.read()
+        pose = (status.outer.position, status.inner.position)
+        firsts = {s.slot: s.last_tick + 1 for s in self.active}
+        n = round(step.seconds * TICK_HZ)
+        await self.e.sleep(step.seconds)
+        await self._wait_for_ticks({k: v + n - 1 for k, v in firsts.items()})
+        for slot in self.active:
+            w = analysis.Window("verify_pose", firsts[slot.slot], firsts[slot.slot] + n - 1, name=step.name,
+                                pose=pose)
+            slot.windows.append(w)
+            self._emit(slot, "windows", [_window_dict(w)])
+
+    async def verify_turn(self, step: VerifyTurn) -> None:
+        for slot in self.active:
+            first = self.e.turn_start_ticks.get(slot.slot, slot.last_tick) + 1
+            w = analysis.Window("verify_turn", first, slot.last_tick, name=step.name, axis=step.axis,
+                                degrees=step.degrees)
+            slot.windows.append(w)
+            self._emit(slot, "windows", [_window_dict(w)])
+
+    async def _wait_for_ticks(self, targets: dict[int, int]) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + CAPTURE_WAIT_S / self.e.time_scale + 0.5
+        from station.engine.monitors import pump_once
+
+        while loop.time() < deadline:
+            pump_once(self.e)
+            if all(s.last_tick >= targets.get(s.slot, -1) for s in self.active):
+                return
+            await asyncio.sleep(0.01)
+        for s in self.active:
+            if s.last_tick < targets.get(s.slot, -1):
+                s.fail(Outcome.ERROR, "STREAM_STALLED", f"slot {s.slot + 1}: samples stopped arriving")
+
+    # ---- judging, save, read-back --------------------------------------------------------------------
+    async def _judge(self, slot: UnitSlot) -> None:
+        if slot.unit_cal is None:
+            slot.unit_cal = _values(await slot.driver.get_cal(0))
+            self._emit(slot, "calibration", [{"which": "unit", **slot.unit_cal}])
+        rec = self.recording(slot)
+        result = analysis.analyze_unit(rec, self.e.plan.limits, self.e.plan.settings)
+        slot.parameters, slot.notes = list(result.parameters), list(result.notes)
+        slot.measurements = [m for m in result.measurements if m.name != "readback.match"]
+        self._emit(slot, "parameters", [p.to_dict() for p in slot.parameters])
+        self._emit(slot, "measurements", [m.to_dict() for m in slot.measurements])
+        bad = first_failure(slot.measurements)
+        if bad is not None:
+            slot.fail(Outcome.FAIL, bad.name, f"{bad.name} = {_fmt(bad.value)} {bad.unit} is outside "
+                      f"[{_fmt(bad.low)}, {_fmt(bad.high)}]")
+
+    def recording(self, slot: UnitSlot) -> analysis.UnitRecording:
+        return analysis.UnitRecording(slot.name, slot.samples(), list(slot.windows), slot.unit_cal or {},
+                                      slot.stored_cal, slot.previous_cal, slot.driver.link_stats())
+
+    async def save(self) -> None:
+        await self._each(self._judge)
+        await self._each(self._save_one)
+
+    async def _save_one(self, slot: UnitSlot) -> None:
+        await slot.driver.save()
+        slot.saved = True
+
+    async def read_back(self) -> None:
+        await self._each(self._read_back_one, [s for s in self.active if s.saved])
+
+    async def _read_back_one(self, slot: UnitSlot) -> None:
+        slot.stored_cal = _values(await slot.driver.get_cal(1))
+        self._emit(slot, "calibration", [{"which": "stored", **slot.stored_cal}])
+        same = all(np.array_equal(np.float32(slot.stored_cal[k]), np.float32(v)) for k, v in slot.unit_cal.items())
+        m = judge("readback.match", 1.0 if same else 0.0, "", 1.0, 1.0)
+        slot.measurements.append(m)
+        self._emit(slot, "measurements", [m.to_dict()])
+        if m.outcome != Outcome.PASS:
+            slot.fail(Outcome.FAIL, "readback.match", "the stored calibration differs from the one computed")
+
+    async def judge_remaining(self) -> None:
+        await self._each(self._judge, [s for s in self.active if not s.measurements])
+        for slot in self.active:
+            slot.outcome = Outcome.PASS
+        for slot in self.e.slots:
+            self._emit(slot, "result", [{"outcome": slot.outcome, "failure_code": slot.failure_code,
+                                         "failure_message": slot.failure_message}]) if slot.serial else None
+
+    # ---- cleanup -------------------------------------------------------------------------------------
+    async def cleanup(self) -> None:
+        await asyncio.gather(*(self._cleanup_one(s) for s in self.e.slots), return_exceptions=True)
+
+    async def _cleanup_one(self, slot: UnitSlot) -> None:
+        drv = slot.driver
+        if not getattr(drv, "is_open", False):
+            return
+        try:
+            await drv.stream_stop()
+            if slot.outcome != Outcome.PASS:
+                if slot.saved and slot.previous_cal is not None:
+                    await drv.restore(slot.previous_cal)  # it saved but then failed: put the old one back
+                await drv.reboot()  # RAM from NVM: the previous calibration is active again
+            self._emit(slot, "link", [drv.link_stats()])
+        except Exception as exc:
+            log.warning("cleanup of unit %s failed: %s", slot.name, exc)
+            slot.notes.append(f"cleanup failed: {exc}")
+        finally:
+            await drv.close()
+
+    # ---- documents -----------------------------------------------------------------------------------
+    def _describe(self, slot: UnitSlot) -> None:
+        from station.protocol.messages import sample_dtype
+
+        keys = {"tick": {"dtype": "integer"}} | {
+            name: {"dtype": "integer" if dt.kind == "i" else "number"}
+            for name, (dt, _) in sample_dtype(int(STREAM_CONTENT)).fields.items()}
+        self.e.bus.emit(docs.Descriptor(f"unit/{slot.name}/samples", f"unit/{slot.name}/samples", keys,
+                                        source=slot.port))
+        for topic in ("windows", "calibration", "link", "parameters", "measurements", "result"):
+            self.e.bus.emit(docs.Descriptor(f"unit/{slot.name}/{topic}", f"unit/{slot.name}/{topic}", {},
+                                            source=slot.port))
+
+    def _emit(self, slot: UnitSlot, topic: str, events: list[dict]) -> None:
+        if not events:
+            return
+        keys = sorted({k for ev in events for k in ev})
+        data = {k: [ev.get(k) for ev in events] for k in keys}
+        self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/{topic}", [self.e.now()] * len(events), data))
+
+    def emit_samples(self, slot: UnitSlot, samples: np.ndarray) -> None:
+        if slot.tick_offset is None:  # put the unit's ticks on the run's clock, once
+            slot.tick_offset = self.e.now() - int(samples["tick"][-1]) / TICK_HZ
+        t = (samples["tick"] / TICK_HZ + slot.tick_offset).tolist()
+        data = {name: samples[name].tolist() for name in samples.dtype.names}
+        self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/samples", t, data))
+
+    def emit_gimbal(self, status) -> None:
+        o, i = status.outer, status.inner
+        self.e.bus.emit(docs.EventPage("gimbal", [self.e.now()], {
+            "outer": [o.position], "inner": [i.position], "outer_target": [o.commanded],
+            "inner_target": [i.commanded], "outer_status": [o.status_word], "inner_status": [i.status_word]}))
+
+
+def _values(cal) -> dict:
+    return {k: list(v) for k, v in cal.values.items()}
+
+
+def _window_dict(w: analysis.Window) -> dict:
+    from dataclasses import asdict
+
+    return {k: v for k, v in asdict(w).items()}
+
+
+def _fmt(v) -> str:
+    return "—" if v is None else f"{v:.6g}"
