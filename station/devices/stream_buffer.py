@@ -1,0 +1,138 @@
+"""The last N seconds of a unit's sample stream, as one structured numpy array with a `tick` field, with
+continuity bookkeeping (missing ticks) for the link statistics."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from station.protocol.messages import TICK_HZ, SampleBlock, sample_dtype
+
+log = logging.getLogger(__name__)
+_WRAP = 1 << 32  # ticks are u32 on the wire
+_MIN_ALLOC = 4096
+
+
+def tick_dtype(content: int) -> np.dtype:
+    return np.dtype([("tick", "<i8"), *sample_dtype(content).descr])
+
+
+class StreamBuffer:
+    """Decoded SAMPLES blocks, oldest first, at most `max_seconds` of records at the unit's full 500 Hz.
+
+    Ticks are unwrapped to int64 (the wire's u32 wraps after ~99 days); `unwrap()` maps a u32 tick from a
+    STATUS or CAL_RESULT into the same scale. Storage grows on demand up to twice the capacity and is then
+    compacted in place, so appending is amortised O(1) and the live records are always one contiguous slice
+    (what `np.searchsorted` needs)."""
+
+    def __init__(self, max_seconds: float = 600.0) -> None:
+        self.capacity = max(1, int(max_seconds * TICK_HZ))
+        self._data: np.ndarray | None = None
+        self._lo = self._hi = 0
+        self.content: int | None = None
+        self._base = 0  # multiple of 2^32 added to wire ticks
+        self.last_tick: int | None = None
+        self._step: int | None = None
+        self._continuous = False
+        self.blocks = 0
+        self.records = 0
+        self.missing = 0  # records that should have arrived between blocks and did not
+        self.gap_events = 0
+        self.stale = 0  # records at or before the last tick, dropped
+        self.evicted = 0
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    def restart(self) -> None:
+        """A new stream starts: the next block begins a new run, so the pause before it is no gap."""
+        self._continuous = False
+
+    def clear(self) -> None:
+        self._data, self._lo, self._hi, self.content = None, 0, 0, None
+        self._continuous = False
+
+    def unwrap(self, tick32: int) -> int:
+        """The unwrapped tick nearest to the latest one for a u32 tick read off the wire."""
+        ref = self.last_tick if self.last_tick is not None else self._base
+        t = (ref - (ref % _WRAP)) + (tick32 % _WRAP)
+        if t - ref > _WRAP // 2:
+            t -= _WRAP
+        elif ref - t > _WRAP // 2:
+            t += _WRAP
+        return t
+
+    def append(self, block: SampleBlock) -> None:
+        n = len(block.records)
+        self.blocks += 1
+        if n == 0:
+            return
+        first = self.unwrap(block.first_tick)
+        ticks = first + block.tick_step * np.arange(n, dtype=np.int64)
+        if self.content is not None and block.content != self.content:
+            log.info("stream content changed %#x -> %#x: buffer cleared", self.content, block.content)
+            self.clear()
+        if self.last_tick is not None and ticks[0] <= self.last_tick:
+            keep = ticks > self.last_tick
+            self.stale += int(n - keep.sum())
+            ticks, recs = ticks[keep], block.records[keep]
+            if not len(ticks):
+                return
+        else:
+            recs = block.records
+        if self._continuous and self._step == block.tick_step and self.last_tick is not None:
+            missing = (int(ticks[0]) - self.last_tick) // block.tick_step - 1
+            if missing > 0:
+                self.missing += missing
+                self.gap_events += 1
+        self._step, self._continuous, self.content = block.tick_step, True, block.content
+        self.last_tick = int(ticks[-1])
+        rec = np.empty(len(ticks), dtype=tick_dtype(block.content))
+        rec["tick"] = ticks
+        for name in recs.dtype.names:
+            rec[name] = recs[name]
+        self.records += len(rec)
+        self._store(rec)
+
+    def _store(self, rec: np.ndarray) -> None:
+        if len(rec) > self.capacity:
+            self.evicted += len(rec) - self.capacity
+            rec = rec[-self.capacity :]
+        n = len(rec)
+        if self._data is None or self._data.dtype != rec.dtype:
+            self._data, self._lo, self._hi = np.empty(max(_MIN_ALLOC, 2 * n), dtype=rec.dtype), 0, 0
+        if self._hi + n > len(self._data):
+            keep = min(self._hi - self._lo, self.capacity - n)
+            self.evicted += self._hi - self._lo - keep
+            size = len(self._data)
+            if size < 2 * self.capacity:  # still growing: double, up to twice the capacity
+                size = min(2 * self.capacity, max(2 * size, 2 * (keep + n)))
+            fresh = np.empty(size, dtype=rec.dtype) if size != len(self._data) else self._data
+            fresh[:keep] = self._data[self._hi - keep : self._hi]
+            self._data, self._lo, self._hi = fresh, 0, keep
+        self._data[self._hi : self._hi + n] = rec
+        self._hi += n
+        if self._hi - self._lo > self.capacity:
+            self.evicted += self._hi - self._lo - self.capacity
+            self._lo = self._hi - self.capacity
+
+    def _live(self) -> np.ndarray:
+        if self._data is None:
+            return np.zeros(0, dtype=tick_dtype(self.content or 1))
+        return self._data[self._lo : self._hi]
+
+    def since(self, tick: int) -> np.ndarray:
+        """Records with tick >= `tick` (a copy)."""
+        live = self._live()
+        return live[np.searchsorted(live["tick"], tick, side="left") :].copy()
+
+    def window(self, t0_tick: int, t1_tick: int) -> np.ndarray:
+        """Records with t0_tick <= tick < t1_tick (a copy)."""
+        live = self._live()
+        i0, i1 = np.searchsorted(live["tick"], [t0_tick, t1_tick], side="left")
+        return live[i0:i1].copy()
+
+    @property
+    def first_tick(self) -> int | None:
+        return int(self._data[self._lo]["tick"]) if len(self) else None

@@ -1,0 +1,442 @@
+"""Async driver for one NT-ARS unit on a serial line (a tty path, or any pyserial URL such as socket://).
+
+A reader task polls the port without blocking, feeds the shared codec, matches answers to commands by
+sequence number, keeps SAMPLES in a StreamBuffer and watches the link. Commands are serialised; only those
+whose repetition is harmless are retried blindly, the others are checked against the unit's state first
+(docs/protocol.md section 9). All timeouts are in the unit's time and divided by `time_scale`."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections import Counter, deque
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+import serial
+
+from station.devices.stream_buffer import StreamBuffer
+from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, Frame, FrameParser, encode_frame
+from station.protocol.messages import (
+    CAL_FIELDS,
+    TICK_HZ,
+    UNLOCK_KEY,
+    VALID_RATES,
+    CalData,
+    CalResult,
+    CalResultEvent,
+    CalState,
+    Cmd,
+    Content,
+    Event,
+    Identity,
+    MessageError,
+    Nak,
+    NakInfo,
+    Resp,
+    SampleBlock,
+    Status,
+    StatusFlag,
+    StreamStart,
+    pack_u32,
+)
+
+log = logging.getLogger(__name__)
+ALL_CONTENT = int(Content.RAW | Content.CAL | Content.EULER)
+CAPTURE_TICKS = 1000  # one calibration capture: 1000 samples, 2 s
+CAPTURE_S = CAPTURE_TICKS / TICK_HZ
+POLL_S = 0.002  # wall-clock read poll period
+STALL_S = 0.03  # wall-clock idle time after which a buffered partial frame is taken for junk
+MIN_WALL_S = 0.02  # no wait shorter than this in wall time, however fast the simulation runs
+_TAIL = MAX_PAYLOAD + OVERHEAD  # the parser never holds more than one frame's bytes
+_REPLY = {Cmd.IDENTIFY: Resp.IDENTITY, Cmd.STATUS: Resp.STATUS, Cmd.GET_CAL: Resp.CAL_DATA}
+
+
+class UnitError(Exception):
+    """Base of the driver's errors."""
+
+
+class UnitNak(UnitError):
+    def __init__(self, command: int, reason: int) -> None:
+        self.command, self.reason = command, reason
+        super().__init__(f"unit refused {_name(Cmd, command)}: {_name(Nak, reason)}")
+
+
+class UnitTimeout(UnitError):
+    """No (conclusive) answer within the timeout and retries."""
+
+
+class UnitLinkLost(UnitError):
+    """The port is closed or failed (e.g. unplugged)."""
+
+
+def _name(enum, value: int) -> str:
+    try:
+        return enum(value).name
+    except ValueError:
+        return f"{value:#04x}"
+
+
+class UnitDriver:
+    def __init__(self, port: str, *, timeout_s: float = 0.3, retries: int = 2, time_scale: float = 1.0,
+                 link_timeout_s: float = 1.0, boot_timeout_s: float = 2.0, buffer_s: float = 600.0,
+                 baudrate: int = 921600, on_link_change: Callable[[bool, str], None] | None = None) -> None:
+        if time_scale <= 0:
+            raise ValueError("time_scale must be > 0")
+        self.port, self.retries, self.time_scale, self.baudrate = port, retries, time_scale, baudrate
+        self.timeout_s, self.link_timeout_s, self.boot_timeout_s = timeout_s, link_timeout_s, boot_timeout_s
+        self.on_link_change = on_link_change
+        self.samples = StreamBuffer(buffer_s)
+        self.link_lost = asyncio.Event()  # set while the link is down
+        self.link_reason = "not open"
+        self.streaming = False
+        self.last_boot: Identity | None = None
+        self.boots = 0
+        self.cal_results: deque[CalResultEvent] = deque(maxlen=64)  # every CAL_RESULT seen, newest last
+        self._ser: serial.SerialBase | None = None
+        self._reader: asyncio.Task | None = None
+        self._parser = FrameParser()
+        self._retired = [0, 0, 0]  # frames, crc errors, dropped bytes of parsers replaced after a stall
+        self._tail = bytearray()
+        self._pending: dict[int, asyncio.Future[Frame]] = {}
+        self._results: asyncio.Queue[CalResultEvent] = asyncio.Queue()
+        self._boot = asyncio.Event()
+        self._lock = asyncio.Lock()
+        self._seq = 0
+        self._link_ok = False
+        self._failed = False
+        self._last_rx = self._last_frame = 0.0
+        self._stats: Counter[str] = Counter()
+
+    # ---- lifecycle ---------------------------------------------------------------------------------------
+    async def open(self) -> UnitDriver:
+        if self._ser is not None:
+            return self
+        try:
+            self._ser = await asyncio.to_thread(serial.serial_for_url, self.port, baudrate=self.baudrate,
+                                                timeout=0, write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise UnitLinkLost(f"cannot open {self.port}: {exc}") from exc
+        self._failed = False
+        self._parser, self._tail = FrameParser(), bytearray()
+        self._last_rx = self._last_frame = asyncio.get_running_loop().time()
+        self._set_link(True, "opened")
+        self._reader = asyncio.create_task(self._read_loop(), name=f"unit-reader {self.port}")
+        return self
+
+    async def close(self) -> None:
+        task, self._reader = self._reader, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            with contextlib.suppress(Exception):
+                ser.close()
+        self._fail_pending(UnitLinkLost("port closed"))
+        self.streaming, self._link_ok, self.link_reason = False, False, "closed"
+
+    async def __aenter__(self) -> UnitDriver:
+        return await self.open()
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    @property
+    def link_ok(self) -> bool:
+        return self._ser is not None and self._link_ok
+
+    def link_stats(self) -> dict[str, int | bool]:
+        p, s, r = self._parser, self.samples, self._retired
+        return {"frames": r[0] + p.frames, "crc_errors": r[1] + p.crc_errors, "dropped_bytes": r[2] + p.dropped_bytes,
+                "sample_gaps": s.missing, "gap_events": s.gap_events, "records": s.records, "blocks": s.blocks,
+                "evicted": s.evicted, "stale_records": s.stale, "link_ok": self.link_ok,
+                **{k: self._stats[k] for k in ("timeouts", "retries", "unmatched", "decode_errors", "stalls")}}
+
+    # ---- commands ----------------------------------------------------------------------------------------
+    async def identify(self) -> Identity:
+        async with self._lock:
+            return _decode(Identity, await self._request(Cmd.IDENTIFY))
+
+    async def status(self) -> Status:
+        async with self._lock:
+            return await self._status()
+
+    async def get_cal(self, source: int = 0) -> CalData:
+        """source 0: the active (RAM) set; 1: the stored (NVM) set."""
+        if source not in (0, 1):
+            raise ValueError("source must be 0 (RAM) or 1 (NVM)")
+        async with self._lock:
+            return _decode(CalData, await self._request(Cmd.GET_CAL, bytes([source])))
+
+    async def set_cal(self, cal: CalData | Mapping[str, Sequence[float]]) -> None:
+        """Replace the RAM set (needs unlock()). A lost answer is settled by reading the set back."""
+        data = cal if isinstance(cal, CalData) else CalData(0, {k: tuple(v) for k, v in cal.items()})
+        payload = data.pack()
+        async with self._lock:
+            for _ in range(1 + self.retries):
+                if (frame := await self._exchange(Cmd.SET_CAL, payload)) is not None:
+                    self._check(Cmd.SET_CAL, frame)
+                    return
+                if _same_cal(_decode(CalData, await self._request(Cmd.GET_CAL, b"\x00")), data):
+                    return
+            self._give_up(Cmd.SET_CAL)
+
+    async def unlock(self, key: int = UNLOCK_KEY) -> None:
+        async with self._lock:
+            await self._request(Cmd.UNLOCK, pack_u32(key))  # idempotent
+
+    async def save(self) -> None:
+        """RAM -> NVM. A lost answer is settled by STATUS (NVM valid, RAM not dirty, state saveable)."""
+        async with self._lock:
+            for _ in range(1 + self.retries):
+                if (frame := await self._exchange(Cmd.SAVE)) is not None:
+                    self._check(Cmd.SAVE, frame)
+                    return
+                st = await self._status()
+                saved = st.flags & StatusFlag.NVM_VALID and not st.flags & (StatusFlag.RAM_DIRTY | StatusFlag.BUSY)
+                if saved and st.cal_state in (CalState.GYRO_BIAS, CalState.COMPLETE):
+                    return
+            self._give_up(Cmd.SAVE)
+
+    async def reset(self) -> None:
+        async with self._lock:
+            await self._request(Cmd.RESET)  # idempotent: defaults and a fresh procedure however often
+
+    async def reboot(self) -> Identity | None:
+        """REBOOT and wait for the BOOT event; its identity, or None if acknowledged but no BOOT came."""
+        async with self._lock:
+            for _ in range(1 + self.retries):
+                boots = self.boots
+                self._boot.clear()
+                frame = await self._exchange(Cmd.REBOOT)
+                if frame is not None:
+                    self._check(Cmd.REBOOT, frame)
+                    self.streaming = False
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._boot.wait(), self._wall(self.boot_timeout_s))
+                if self.boots > boots:
+                    return self.last_boot
+                if frame is not None:
+                    log.warning("%s: reboot acknowledged but no BOOT event", self.port)
+                    return None
+            self._give_up(Cmd.REBOOT)
+
+    async def stream_start(self, rate_hz: int = 500, content: int = ALL_CONTENT) -> None:
+        if rate_hz not in VALID_RATES:
+            raise ValueError(f"rate {rate_hz} Hz not one of {VALID_RATES}")
+        if not content or content & ~ALL_CONTENT:
+            raise ValueError(f"bad content mask {content:#x}")
+        async with self._lock:
+            self.samples.restart()
+            await self._request(Cmd.STREAM_START, StreamStart(rate_hz, content).pack())  # same args: harmless
+            self._last_frame = asyncio.get_running_loop().time()
+            self.streaming = True
+
+    async def stream_stop(self) -> None:
+        async with self._lock:
+            self.streaming = False  # before sending, so the silence watchdog does not fire meanwhile
+            await self._request(Cmd.STREAM_STOP)
+
+    async def calibrate(self, result_timeout_s: float | None = None) -> CalResultEvent:
+        """One CALIBRATE: ACK, then its CAL_RESULT. Never re-sent unless STATUS proves it was not received.
+        A result recovered from STATUS (event lost) has first_tick = count = 0."""
+        async with self._lock:
+            before = await self._status()
+            if before.flags & StatusFlag.BUSY:
+                raise UnitNak(Cmd.CALIBRATE, Nak.BUSY)
+            while not self._results.empty():  # results of earlier commands
+                self._results.get_nowait()
+            for _ in range(1 + self.retries):
+                if (frame := await self._exchange(Cmd.CALIBRATE)) is not None:
+                    self._check(Cmd.CALIBRATE, frame)
+                    break
+                after = await self._status()
+                if after.last_result == CalResult.PENDING or after.flags & StatusFlag.BUSY:
+                    break  # accepted, its ACK was lost
+                if _progress(before) != _progress(after):
+                    return self._result_now() or _from_status(before, after)  # ran and finished already
+                if (after.tick - before.tick) % (1 << 32) >= CAPTURE_TICKS:
+                    raise UnitTimeout("CALIBRATE: cannot tell whether the unit ran it; not re-sending")
+                log.warning("%s: CALIBRATE not received, sending it again", self.port)
+            else:
+                self._give_up(Cmd.CALIBRATE)
+        wait = CAPTURE_S + 1.0 if result_timeout_s is None else result_timeout_s
+        with contextlib.suppress(TimeoutError):
+            return await asyncio.wait_for(self._results.get(), self._wall(wait))
+        log.warning("%s: no CAL_RESULT event; asking STATUS", self.port)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self._wall(CAPTURE_S + 1.0)
+        while loop.time() < deadline:
+            st = await self.status()
+            if st.last_result != CalResult.PENDING and not st.flags & StatusFlag.BUSY:
+                return self._result_now() or _from_status(before, st)
+            await asyncio.sleep(self._wall(0.1))
+        raise UnitTimeout("CALIBRATE: capture did not finish")
+
+    # ---- internals ---------------------------------------------------------------------------------------
+    def _wall(self, unit_s: float) -> float:
+        return max(MIN_WALL_S, unit_s / self.time_scale)
+
+    def _result_now(self) -> CalResultEvent | None:
+        return None if self._results.empty() else self._results.get_nowait()
+
+    async def _status(self) -> Status:
+        return _decode(Status, await self._request(Cmd.STATUS))
+
+    async def _request(self, cmd: int, payload: bytes = b"") -> Frame:
+        """An idempotent command: retried on timeout."""
+        for attempt in range(1 + self.retries):
+            if attempt:
+                self._stats["retries"] += 1
+            if (frame := await self._exchange(cmd, payload)) is not None:
+                return self._check(cmd, frame)
+        self._give_up(cmd)
+
+    async def _exchange(self, cmd: int, payload: bytes = b"") -> Frame | None:
+        """Send once and wait for the answer with the same seq; None on timeout."""
+        if self._ser is None or self._failed:
+            raise UnitLinkLost(f"{self.port}: {self.link_reason}")
+        self._seq = self._seq % 255 + 1  # 1..255: seq 0 is the unit's own frames
+        seq = self._seq
+        fut: asyncio.Future[Frame] = asyncio.get_running_loop().create_future()
+        self._pending[seq] = fut
+        try:
+            try:
+                self._ser.write(encode_frame(cmd, seq, payload))
+            except (serial.SerialException, OSError) as exc:
+                self._port_failed(exc)
+                raise UnitLinkLost(f"{self.port}: write failed: {exc}") from exc
+            return await asyncio.wait_for(fut, self._wall(self.timeout_s))
+        except TimeoutError:
+            self._stats["timeouts"] += 1
+            return None
+        finally:
+            self._pending.pop(seq, None)
+
+    def _check(self, cmd: int, frame: Frame) -> Frame:
+        if frame.type == Resp.NAK:
+            info = _decode(NakInfo, frame)
+            raise UnitNak(info.command, info.reason)
+        want = _REPLY.get(cmd, Resp.ACK)
+        if frame.type != want or (want == Resp.ACK and frame.payload != bytes([cmd])):
+            raise UnitError(f"unexpected answer {frame.type:#04x} {frame.payload.hex()} to {_name(Cmd, cmd)}")
+        return frame
+
+    def _give_up(self, cmd: int):
+        self._set_link(False, f"no answer to {_name(Cmd, cmd)}")
+        raise UnitTimeout(f"{self.port}: no answer to {_name(Cmd, cmd)} after {1 + self.retries} attempts")
+
+    async def _read_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            try:
+                data = self._ser.read(65536)  # timeout=0: returns what is there
+            except (serial.SerialException, OSError) as exc:
+                self._port_failed(exc)
+                return
+            now = loop.time()
+            if data:
+                self._last_rx = now
+                self._tail += data
+                del self._tail[:-_TAIL]
+                self._deliver(self._parser.feed(data), now)
+            elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
+                self._unstick(now)
+            if self.streaming and self._link_ok and now - self._last_frame > self._wall(self.link_timeout_s):
+                self._set_link(False, "stream silent")
+            await asyncio.sleep(0 if data else POLL_S)
+
+    def _unstick(self, now: float) -> None:
+        # the line is idle and the parser waits for the rest of a frame: the bytes it holds started with a
+        # false header whose length is still being waited for (docs/protocol.md §11). Re-parse them from one
+        # byte past that sync, so the frames held behind it come out now rather than after up to 1028 more bytes
+        while self._parser.buffered > 1:
+            held = bytes(self._tail[-self._parser.buffered :])
+            old = self._parser
+            self._retired = [self._retired[0] + old.frames, self._retired[1] + old.crc_errors,
+                             self._retired[2] + old.dropped_bytes + 1]
+            self._parser, self._tail = FrameParser(), bytearray(held[1:])
+            self._stats["stalls"] += 1
+            self._deliver(self._parser.feed(held[1:]), now)
+
+    def _deliver(self, frames: list[Frame], now: float) -> None:
+        if frames:
+            self._last_frame = now
+            if not self._link_ok and not self._failed:
+                self._set_link(True, "frames received")
+        for f in frames:
+            try:
+                if f.type == Event.SAMPLES:
+                    self.samples.append(SampleBlock.unpack(f.payload))
+                elif f.type == Event.CAL_RESULT:
+                    ev = CalResultEvent.unpack(f.payload)
+                    self.cal_results.append(ev)
+                    self._results.put_nowait(ev)
+                elif f.type == Event.BOOT:
+                    self.last_boot, self.streaming = Identity.unpack(f.payload), False
+                    self.boots += 1
+                    self._boot.set()
+                elif (fut := self._pending.get(f.seq)) is not None and not fut.done():
+                    fut.set_result(f)
+                else:
+                    self._stats["unmatched"] += 1  # a late answer to a command already timed out
+            except MessageError as exc:
+                self._stats["decode_errors"] += 1
+                log.warning("%s: undecodable frame %#04x: %s", self.port, f.type, exc)
+
+    def _port_failed(self, exc: Exception) -> None:
+        if not self._failed:
+            log.error("%s: port failed: %s", self.port, exc)
+        self._failed, self.streaming = True, False
+        self._set_link(False, f"port failed: {exc}")
+        self._fail_pending(UnitLinkLost(f"{self.port}: port failed: {exc}"))
+
+    def _fail_pending(self, exc: Exception) -> None:
+        for fut in self._pending.values():
+            if not fut.done():
+                fut.set_exception(exc)
+
+    def _set_link(self, ok: bool, reason: str) -> None:
+        if ok == self._link_ok:
+            return
+        self._link_ok, self.link_reason = ok, reason
+        if ok:
+            self.link_lost.clear()
+            log.info("%s: link up (%s)", self.port, reason)
+        else:
+            self.link_lost.set()
+            log.warning("%s: link lost (%s)", self.port, reason)
+        if self.on_link_change is not None:
+            try:
+                self.on_link_change(ok, reason)
+            except Exception:
+                log.exception("link-change callback failed")
+
+
+def _decode(cls, frame: Frame):
+    try:
+        return cls.unpack(frame.payload)
+    except MessageError as exc:
+        raise UnitError(f"bad {cls.__name__} payload: {exc}") from exc
+
+
+def _same_cal(a: CalData, b: CalData) -> bool:
+    return all(np.array_equal(np.float32(a.values[n]), np.float32(b.values[n]), equal_nan=True) for n, _ in CAL_FIELDS)
+
+
+def _progress(st: Status) -> tuple:
+    return st.last_result, st.last_state, st.cal_state, st.faces_pass1, st.faces_pass2, st.turns
+
+
+def _from_status(before: Status, st: Status) -> CalResultEvent:
+    """The outcome of a CALIBRATE whose event was lost; detail from the masks that changed, if any."""
+    detail = 0xFF
+    if st.last_result == CalResult.OK:
+        new = {CalState.ACCEL_PASS1: st.faces_pass1 & ~before.faces_pass1,
+               CalState.ACCEL_PASS2: st.faces_pass2 & ~before.faces_pass2,
+               CalState.GYRO_SCALE_TURNS: st.turns & ~before.turns}.get(st.last_state, 1)  # level steps: +z = 0
+        detail = new.bit_length() - 1 if new and new & (new - 1) == 0 else 0xFF
+    return CalResultEvent(state=st.last_state, result=st.last_result, detail=detail)
