@@ -1,0 +1,293 @@
+"""The host's analysis of one unit's run: its own estimates from the raw stream, the unit's reported values,
+their agreement, the verification errors and the link and sensor health, each judged against the plan's
+limits. Shared by the live engine and `station analyze`, so a recording re-analysed later gives the same
+numbers the station decided on."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from station import calib
+from station.calib.accel import polar_tilt
+from station.engine.plan import Limit
+from station.protocol.messages import ACCEL_LSB_G, GYRO_LSB_DPS, TEMP_LSB_C, TEMP_OPEN_RAW, TICK_HZ, CalResult
+from station.results import Measurement, Parameter, judge
+
+T_REF_C = 25.0
+AXES3, AXES2 = ("x", "y", "z"), ("x", "y")
+FACE_PHASES = ("face-pass1", "face-pass2")
+AGREE_PARAMS = (*(f"gyro.bias.{a}" for a in AXES2), *(f"gyro.scale.{a}" for a in AXES2),
+                *(f"accel.bias.{a}" for a in AXES3), *(f"accel.scale.{a}" for a in AXES3), "accel.tilt")
+PARAM_UNITS = {"gyro.bias": "deg/s", "gyro.scale": "", "accel.bias": "g", "accel.scale": "", "accel.G": "",
+               "accel.tilt": "deg"}
+
+
+@dataclass
+class Window:
+    kind: str  # "calibrate" | "verify_pose" | "verify_turn"
+    first_tick: int
+    last_tick: int
+    phase: str | None = None
+    face: str | None = None
+    result: int | None = None
+    name: str | None = None
+    pose: tuple[float, float] | None = None  # gimbal encoder (outer, inner) deg, R = Rx(outer)·Ry(inner)
+    axis: str | None = None
+    degrees: float | None = None
+
+
+@dataclass
+class UnitRecording:
+    serial: str
+    samples: np.ndarray  # structured: "tick" + the RAW|CAL|EULER sample fields
+    windows: list[Window]
+    unit_cal: dict[str, list[float]]
+    stored_cal: dict[str, list[float]] | None
+    previous_cal: dict[str, list[float]] | None
+    link: dict
+
+
+@dataclass
+class UnitAnalysis:
+    parameters: list[Parameter] = field(default_factory=list)
+    measurements: list[Measurement] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+class _Stream:
+    """The samples in physical units, temperature-compensated with the unit's factory coefficients."""
+
+    def __init__(self, rec: UnitRecording) -> None:
+        s = np.sort(rec.samples, order="tick") if len(rec.samples) else rec.samples
+        self.s, self.tick = s, s["tick"].astype(np.int64)
+        self.t = self.tick / TICK_HZ
+        raw_t = s["temp_raw"].astype(float)
+        self.temp_open = bool(np.any(s["temp_raw"] == TEMP_OPEN_RAW))
+        # an open sensor gives no temperature: compensate at the reference, as the firmware does
+        self.temp_c = np.where(s["temp_raw"] == TEMP_OPEN_RAW, T_REF_C, raw_t * TEMP_LSB_C)
+        accel = np.stack([s[f"a{a}_raw"] for a in AXES3], axis=-1) * ACCEL_LSB_G
+        gyro = np.stack([s[f"g{a}_raw"] for a in AXES2], axis=-1) * GYRO_LSB_DPS
+        self.accel = calib.temperature_compensate(accel, self.temp_c, rec.unit_cal["accel_tempco"], T_REF_C)
+        self.gyro = calib.temperature_compensate(gyro, self.temp_c, rec.unit_cal["gyro_tempco"], T_REF_C)
+
+    def select(self, first: int, last: int) -> np.ndarray:
+        return (self.tick >= first) & (self.tick <= last)
+
+    def capture(self, w: Window) -> calib.StaticCapture:
+        m = self.select(w.first_tick, w.last_tick)
+        return calib.StaticCapture(self.t[m], self.accel[m], self.gyro[m])
+
+
+def _ok(w: Window) -> bool:
+    return w.kind == "calibrate" and w.result in (None, int(CalResult.OK))
+
+
+def _captures(rec: UnitRecording, st: _Stream, notes: list[str]):
+    """The firmware's accepted captures by phase; turns run from the end of the preceding calibrate window to
+    the start of this one (exclusive), exactly where the firmware integrates."""
+    static: dict[str, calib.StaticCapture] = {}
+    turns: dict[str, calib.Turn] = {}
+    faces: dict[str, dict[str, calib.StaticCapture]] = {p: {} for p in FACE_PHASES}
+    prev: Window | None = None
+    for w in (w for w in rec.windows if w.kind == "calibrate"):
+        if _ok(w):
+            cap = st.capture(w)
+            if w.phase in ("turn-x", "turn-y") and prev is not None:
+                m = (st.tick > prev.last_tick) & (st.tick < w.first_tick)
+                turns[w.phase[-1]] = calib.Turn(st.t[m], st.gyro[m], axis=w.phase[-1])
+            elif w.phase in FACE_PHASES:
+                face = w.face or calib.detect_face(cap.accel.mean(axis=0))
+                faces[w.phase][face] = cap
+            static[w.phase or "?"] = cap
+            missing = (w.last_tick - w.first_tick + 1) - cap.t.size
+            if missing:
+                notes.append(f"{w.phase} {w.face or ''}: {missing} samples missing from the capture")
+        prev = w
+    return static, turns, faces
+
+
+def _try(notes: list[str], what: str, fn, *args):
+    try:
+        return fn(*args)
+    except (ValueError, KeyError, IndexError, np.linalg.LinAlgError) as exc:
+        notes.append(f"{what} not estimated: {exc}")
+        return None
+
+
+def _estimate(rec: UnitRecording, st: _Stream, autocorr: bool, notes: list[str]):
+    """Host estimates {param: (value, sigma)} for what the captures allow (missing phases are noted), the
+    pass-1 -> pass-2 tilt stability and the accepted static captures."""
+    static, turns, faces = _captures(rec, st, notes)
+    est: dict[str, tuple[float, float]] = {}
+    for name, cap in static.items():
+        chk = _try(notes, f"static check {name}", calib.is_static, cap)
+        if chk is not None and not chk.static:
+            notes.append(f"{name} moved: {chk.worst} off by {chk.max_deviation:.3g} ({chk.max_z:.1f} sigma)")
+    gb = None
+    if "gyro-bias" in static:
+        gb = _try(notes, "gyro bias", calib.estimate_gyro_bias, static["gyro-bias"], autocorr)
+    else:
+        notes.append("gyro-bias phase missing: gyro bias and scale not estimated")
+    if gb is not None:
+        for k, a in enumerate(AXES2):
+            est[f"gyro.bias.{a}"] = (gb.bias.value[k], gb.bias.sigma[k])
+            if a not in turns:
+                notes.append(f"turn-{a} missing: gyro scale {a} not estimated")
+                continue
+            gs = _try(notes, f"gyro scale {a}", calib.estimate_gyro_scale, turns[a], gb)
+            if gs is not None:
+                est[f"gyro.scale.{a}"] = (float(gs.scale.value), float(gs.scale.sigma))
+    bs = gm = None
+    if len(faces["face-pass1"]) == 6:
+        bs = _try(notes, "accel bias/scale", calib.estimate_accel_bias_scale, faces["face-pass1"], True,
+                  autocorr)
+    else:
+        notes.append(f"face-pass1 has {sorted(faces['face-pass1'])}: accel bias/scale not estimated")
+    if bs is not None:
+        for k, a in enumerate(AXES3):
+            est[f"accel.bias.{a}"] = (bs.bias.value[k], bs.bias.sigma[k])
+            est[f"accel.scale.{a}"] = (bs.scale.value[k], bs.scale.sigma[k])
+        if len(faces["face-pass2"]) == 6:
+            gm = _try(notes, "gravity matrix", calib.estimate_gravity_matrix, faces["face-pass2"], bs, True,
+                      autocorr)
+        else:
+            notes.append(f"face-pass2 has {sorted(faces['face-pass2'])}: gravity matrix not estimated")
+    if gm is not None:
+        for i in range(3):
+            for j in range(3):
+                est[f"accel.G.{i}.{j}"] = (gm.G[i, j], gm.sigma[i, j])
+        est["accel.tilt"] = (float(gm.tilt_deg.value), float(gm.tilt_deg.sigma))
+    stability = _tilt_stability(faces, bs) if gm is not None else None
+    return est, stability, static
+
+
+def _tilt_stability(faces: dict, bs: calib.AccelBiasScale) -> float:
+    """Angle (deg) of the rotation best mapping pass-1 gravity directions onto pass 2's, after bias/scale:
+    a unit that shifted in its slot between the passes shows here, while the gravity matrix absorbs it."""
+    names = sorted(faces["face-pass1"])
+
+    def corrected(phase: str) -> np.ndarray:
+        means = np.array([faces[phase][f].accel.mean(axis=0) for f in names])
+        return (means - bs.bias.value) / bs.scale.value
+
+    rot, _ = Rotation.align_vectors(corrected("face-pass2"), corrected("face-pass1"))
+    return float(np.degrees(rot.magnitude()))
+
+
+def _unit_values(cal: dict) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for key in ("gyro_bias", "gyro_scale", "accel_bias", "accel_scale"):
+        axes = AXES2 if key.startswith("gyro") else AXES3
+        for k, a in enumerate(axes):
+            out[f"{key.replace('_', '.')}.{a}"] = float(cal[key][k])
+    g = np.asarray(cal["accel_matrix"], dtype=float).reshape(3, 3)
+    for i in range(3):
+        for j in range(3):
+            out[f"accel.G.{i}.{j}"] = float(g[i, j])
+    try:
+        out["accel.tilt"] = polar_tilt(g)[1]
+    except ValueError:
+        out["accel.tilt"] = float("nan")
+    return out
+
+
+def _punit(name: str) -> str:
+    return next(u for prefix, u in PARAM_UNITS.items() if name.startswith(prefix))
+
+
+class _Judge:
+    def __init__(self, limits: dict[str, Limit], out: UnitAnalysis, checks: dict) -> None:
+        self.limits, self.out, self.checks = limits, out, checks
+
+    def __call__(self, name: str, value: float | None, unit: str, *fallbacks: str) -> None:
+        lim = next((self.limits[n] for n in (name, *fallbacks) if n in self.limits), None)
+        if lim is None and name.startswith("agree.") and "agreement_k" in self.checks:
+            lim = Limit(None, float(self.checks["agreement_k"]))
+        if lim is None:
+            self.out.notes.append(f"no limit for {name}: not bounded")
+            lim = Limit(None, None)
+        self.out.measurements.append(judge(name, value, unit, lim.low, lim.high))
+
+
+def analyze_unit(rec: UnitRecording, limits: dict[str, Limit], checks: dict | None = None) -> UnitAnalysis:
+    checks = checks or {}
+    out = UnitAnalysis()
+    notes, jd = out.notes, _Judge(limits, out, checks)
+    if len(rec.samples) == 0:
+        notes.append("no samples recorded: nothing to analyse")
+        return out
+    st = _Stream(rec)
+    est, stability, static = _estimate(rec, st, bool(checks.get("autocorr", True)), notes)
+    unit = _unit_values(rec.unit_cal)
+    for name, v in unit.items():
+        out.parameters.append(Parameter(name, "unit", v, None, _punit(name)))
+    for name, (v, s) in est.items():
+        out.parameters.append(Parameter(name, "host", float(v), float(s), _punit(name)))
+    for name in AGREE_PARAMS:
+        if name not in est:
+            continue  # its phase is missing: the note says so, and the firmware's code fails the unit
+        jd(name, unit[name], _punit(name))
+        # the unit reports no sigma: the host's is the same-noise estimate, and with equal windows both use
+        # the same samples, so |z| should stay far below k
+        v, s = est[name]
+        z = abs(v - unit[name]) / (np.sqrt(2.0) * s) if s > 0 else (0.0 if v == unit[name] else np.inf)
+        jd(f"agree.{name}", float(z), "")
+    if stability is not None:
+        jd("tilt.stability", stability, "deg")
+    _verify(rec, st, jd, notes)
+    _health(rec, st, static, jd)
+    return out
+
+
+def _verify(rec: UnitRecording, st: _Stream, jd: _Judge, notes: list[str]) -> None:
+    have_cal = all(f in st.s.dtype.names for f in ("ax", "ay", "az", "gx", "gy", "roll", "pitch"))
+    turn_errs: list[float] = []
+    for w in rec.windows:
+        if w.kind not in ("verify_pose", "verify_turn"):
+            continue
+        m = st.select(w.first_tick, w.last_tick)
+        if not have_cal or m.sum() < 2:
+            notes.append(f"verify {w.name}: no calibrated samples in ticks {w.first_tick}..{w.last_tick}")
+            continue
+        s = st.s[m]
+        if w.kind == "verify_pose" and w.pose is not None:
+            r = Rotation.from_euler("XY", w.pose, degrees=True)  # intrinsic: Rx(outer)·Ry(inner)
+            a = np.array([s["ax"].mean(), s["ay"].mean(), s["az"].mean()], dtype=float)
+            exp = calib.expected_roll_pitch(r)
+            rr = np.radians(s["roll"].astype(float))  # circular mean: -z up reads roll near ±180
+            roll = np.degrees(np.arctan2(np.sin(rr).mean(), np.cos(rr).mean()))
+            base = f"verify.{w.name}"
+            jd(f"{base}.roll_err", float((roll - exp[0] + 180.0) % 360.0 - 180.0), "deg", "verify.roll_err")
+            jd(f"{base}.pitch_err", float(s["pitch"].mean() - exp[1]), "deg", "verify.pitch_err")
+            jd(f"{base}.norm_err", float((np.linalg.norm(a) - 1.0) * 1e3), "mg", "verify.norm_err")
+            err = np.linalg.norm(a - calib.gravity_in_sensor(r)) * 1e3
+            jd(f"{base}.vector_err", float(err), "mg", "verify.vector_err")
+        elif w.kind == "verify_turn" and w.axis in AXES2 and w.degrees is not None:
+            theta = calib.integrate_rate(st.t[m], s[f"g{w.axis}"].astype(float))
+            turn_errs.append(float(theta - w.degrees))
+            jd(f"verify.{w.name}.turn_err", turn_errs[-1], "deg", "verify.turn.err")
+    if turn_errs:
+        jd("verify.turn.err", max(turn_errs, key=abs), "deg")
+
+
+def _health(rec: UnitRecording, st: _Stream, static: dict, jd: _Judge) -> None:
+    caps = [c for c in static.values() if c.t.size > 10]
+    if caps:
+        na = np.median([calib.noise_density(c.accel, c.t) for c in caps], axis=0)
+        ng = np.median([calib.noise_density(c.gyro, c.t) for c in caps], axis=0)
+        jd("noise.accel", float(na.max() * 1e6), "ug/rtHz")
+        jd("noise.gyro", float(ng.max()), "deg/s/rtHz")
+    link = rec.link or {}
+    frames, errs = int(link.get("frames", 0)), int(link.get("crc_errors", 0))
+    jd("link.frame_error_rate", errs / (frames + errs) if frames + errs else float("nan"), "")
+    expected = int(link.get("expected", 0))
+    if expected:
+        jd("link.sample_loss", int(link.get("gaps", 0)) / expected, "")
+    jd("temperature", float("nan") if st.temp_open else float(st.temp_c.mean()), "degC")
+    if rec.stored_cal is not None:
+        same = all(k in rec.stored_cal and np.array_equal(np.float32(rec.stored_cal[k]), np.float32(v))
+                   for k, v in rec.unit_cal.items())
+        jd("readback.match", 1.0 if same else 0.0, "")
