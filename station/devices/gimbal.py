@@ -148,7 +148,9 @@ class MoveStatus:
     `GimbalFault` (alarm/e-stop on an axis; the other axes are then stopped), `MoveTimeout` (not arrived by
     the deadline, e.g. a stall: the axes are stopped), `PositionError`, `MoveInterrupted` or
     `GimbalLinkError`. Arrived means IN_POSITION and not MOVING on every axis, and the encoder within the
-    profile's tolerance of the target. `progress` is the fraction of the distance done (never decreases)."""
+    profile's tolerance of the target. `progress` is the fraction of the distance done (never decreases).
+    A stall ends as GimbalFault FOLLOWING_ERROR if the drive trips before the deadline, else MoveTimeout;
+    a move cut short without an alarm (a STOP from another client) also ends as MoveTimeout."""
 
     def __init__(self, driver: GimbalDriver, targets: Mapping[str, float], starts: Mapping[str, float],
                  timeout_s: float) -> None:
@@ -316,7 +318,10 @@ class GimbalDriver:
             raise ValueError(f"unknown axis {axis!r}; this gimbal has {self.axes}") from None
 
     def _pick(self, axis: str | None) -> tuple[str, ...]:
-        return self.axes if axis is None else (axis,) if self._unit(axis) else ()
+        if axis is None:
+            return self.axes
+        self._unit(axis)  # ValueError for an unknown axis
+        return (axis,)
 
     async def read_axis(self, axis: str) -> AxisStatus:
         base, count = self.profile.span(STATUS_FIELDS)
@@ -370,19 +375,17 @@ class GimbalDriver:
                 await self.command("stop", a)
 
     async def home(self, axis: str | None = None, timeout_s: float | None = None) -> MoveStatus:
-        axes, m = self._pick(axis), self.profile.motion
-        sts = {a: await self.read_axis(a) for a in axes}
-        goals = {a: m.home_position for a in axes}
-        timeout = timeout_s or self._timeout(sts, goals, m.home_velocity, 0.0, 0.0)
-        self._interrupt(axes, "superseded by HOME")
-        await self.command("home", axis)
-        return self._watch(goals, sts, timeout)
+        """HOME (to the profile's home position at its homing speed); returns at once like `move`."""
+        m = self.profile.motion
+        return await self._begin({a: m.home_position for a in self._pick(axis)}, m.home_velocity, 0.0, 0.0,
+                                 False, timeout_s, home=True)
 
     async def move(self, outer: float | None = None, inner: float | None = None, *, velocity: float = 0.0,
                    accel: float = 0.0, decel: float = 0.0, relative: bool = False,
                    timeout_s: float | None = None) -> MoveStatus:
         """Start both axes (None = leave that axis alone) and return at once; deg, deg/s, deg/s², 0 = the
-        drive's default. ``timeout_s`` (drive s) defaults to the predicted time × 1.5 + `margin_s`."""
+        drive's default. ``timeout_s`` (drive s) defaults to the predicted time × 1.5 + `margin_s`.
+        Relative targets add to where the axis is, or to the target of this driver's running move."""
         targets = {a: t for a, t in (("outer", outer), ("inner", inner)) if t is not None}
         return await self.move_axes(targets, velocity=velocity, accel=accel, decel=decel, relative=relative,
                                     timeout_s=timeout_s)
@@ -393,27 +396,35 @@ class GimbalDriver:
     async def move_axes(self, targets: Mapping[str, float], *, velocity: float = 0.0, accel: float = 0.0,
                         decel: float = 0.0, relative: bool = False,
                         timeout_s: float | None = None) -> MoveStatus:
-        if not targets:
-            raise ValueError("move: no axis to move")
+        """`move` for any axis names of the profile."""
         if min(velocity, accel, decel) < 0:
             raise ValueError("velocity, accel and decel must be >= 0 (0 = the drive's default)")
+        return await self._begin(targets, velocity, accel, decel, relative, timeout_s)
+
+    async def _begin(self, targets: Mapping[str, float], velocity: float, accel: float, decel: float,
+                     relative: bool, timeout_s: float | None, home: bool = False) -> MoveStatus:
+        if not targets:
+            raise ValueError("move: no axis to move")
         sts = {a: await self.read_axis(a) for a in targets}
         goals = {}
         for a, t in targets.items():
             # Where the drive's own relative move would start: the running move's target, or where it is.
             base = self._goals.get(a, sts[a].commanded) if sts[a].moving else sts[a].commanded
             goals[a] = base + t if relative else float(t)
-        timeout = timeout_s or self._timeout(sts, goals, velocity, accel, decel)
+        timeout = self._timeout(sts, goals, velocity, accel, decel) if timeout_s is None else timeout_s
         self._interrupt(tuple(goals), "superseded by a new move")
         started: list[str] = []
         try:
             for a, goal in goals.items():
-                await self._start(a, goal, velocity, accel, decel)
+                self._goals[a] = goal
+                await (self.command("home", a) if home else self._start(a, goal, velocity, accel, decel))
                 started.append(a)
         except BaseException:
             await self.stop_quietly(started)  # never leave one axis of a pair running alone
             raise
-        return self._watch(goals, sts, timeout)
+        status = MoveStatus(self, goals, {a: sts[a].position for a in goals}, timeout)
+        self._moves.add(status)
+        return status
 
     async def _start(self, axis: str, goal: float, velocity: float, accel: float, decel: float) -> None:
         p, unit = self.profile, self._unit(axis)
@@ -422,7 +433,6 @@ class GimbalDriver:
         for name, value in (("target", goal), ("velocity", velocity), ("accel", accel), ("decel", decel)):
             p.put(regs, base, name, value * p.scale)
         p.put(regs, base, "operation", p.operations["absolute"])
-        self._goals[axis] = goal
         if p.move_in_one_write:
             p.put(regs, base, "command", p.commands["start"])
             await self._call("write_registers", base, regs, device_id=unit)
@@ -441,11 +451,6 @@ class GimbalDriver:
             dist = abs(goal - sts[a].position) + 2 * brake_d
             worst = max(worst, brake_t + self.profile.move_time(dist, velocity, accel, decel))
         return worst * 1.5 + self.margin_s
-
-    def _watch(self, goals, sts, timeout: float) -> MoveStatus:
-        status = MoveStatus(self, goals, {a: sts[a].position for a in goals}, timeout)
-        self._moves.add(status)
-        return status
 
     def _interrupt(self, axes, why: str) -> None:
         for m in list(self._moves):

@@ -340,8 +340,8 @@ async def test_another_drives_map_as_data():
     gimbal = Gimbal(SimClock(SPEED))
     server = await GimbalServer.start(gimbal, port=0, profile=other)
     try:
-        async with GimbalDriver(f"tcp://127.0.0.1:{server.port}", DriveProfile.from_dict(other),
-                                time_scale=SPEED) as d:
+        profile = DriveProfile.from_dict({**other, "move_in_one_write": False})  # parameters, then START
+        async with GimbalDriver(f"tcp://127.0.0.1:{server.port}", profile, time_scale=SPEED) as d:
             await d.enable()
             await d.move_to(outer=-12.34, inner=5.67)
             st = await d.read()
@@ -373,7 +373,7 @@ async def test_rtu_connect_read_move(rtu_bay):
 
 
 async def test_rtu_bus_lock_serialises_two_drivers_and_two_tasks(rtu_bay):
-    gimbal, server = rtu_bay
+    _, server = rtu_bay
     url = f"rtu://{server.pty_path}"
     a = GimbalDriver(url, timeout_s=0.5, time_scale=SPEED)
     b = GimbalDriver(url, timeout_s=0.5, time_scale=SPEED)
