@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import re
 import tomllib
@@ -39,7 +40,9 @@ def load_recipe(path: str | Path) -> tuple[RecipeFile, str]:
     try:
         return RecipeFile.model_validate(data), sha
     except ValidationError as e:
-        problems = [_describe(err) for err in e.errors(include_url=False)]
+        # an unknown key first: a typo also shows up as the real key missing, and the typo is the cause
+        errs = sorted(e.errors(include_url=False), key=lambda err: err["type"] != "extra_forbidden")
+        problems = [_describe(err) for err in errs]
         (field, problem), *more = problems
         raise RecipeError(file, field, problem, more) from None
 
@@ -66,7 +69,9 @@ def _describe(err: dict[str, Any]) -> tuple[str, str]:
         return field, f"required {what} missing"
     if kind_err == "extra_forbidden":
         allowed = _allowed(loc, kind)
-        hint = f"; allowed here: {', '.join(allowed)}" if allowed else ""
+        close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint += f"; allowed here: {', '.join(allowed)}" if allowed else ""
         return field, f"unknown key{hint}"
     if kind_err == "union_tag_not_found":
         return f"{field}.kind", f"required field missing (one of {', '.join(STEP_MODELS)})"
