@@ -31,7 +31,6 @@ class StreamBuffer:
         self._data: np.ndarray | None = None
         self._lo = self._hi = 0
         self.content: int | None = None
-        self._base = 0  # multiple of 2^32 added to wire ticks
         self.last_tick: int | None = None
         self._step: int | None = None
         self._continuous = False
@@ -55,7 +54,9 @@ class StreamBuffer:
 
     def unwrap(self, tick32: int) -> int:
         """The unwrapped tick nearest to the latest one for a u32 tick read off the wire."""
-        ref = self.last_tick if self.last_tick is not None else self._base
+        if self.last_tick is None:
+            return tick32 % _WRAP
+        ref = self.last_tick
         t = (ref - (ref % _WRAP)) + (tick32 % _WRAP)
         if t - ref > _WRAP // 2:
             t -= _WRAP

@@ -12,6 +12,7 @@ import contextlib
 import logging
 from collections import Counter, deque
 from collections.abc import Callable, Mapping, Sequence
+from typing import NoReturn
 
 import numpy as np
 import serial
@@ -111,8 +112,9 @@ class UnitDriver:
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
     async def open(self) -> UnitDriver:
-        if self._ser is not None:
+        if self._ser is not None and not self._failed:
             return self
+        await self.close()  # a failed port: start afresh
         try:
             self._ser = await asyncio.to_thread(serial.serial_for_url, self.port, baudrate=self.baudrate,
                                                 timeout=0, write_timeout=1.0)
@@ -325,7 +327,7 @@ class UnitDriver:
             raise UnitError(f"unexpected answer {frame.type:#04x} {frame.payload.hex()} to {_name(Cmd, cmd)}")
         return frame
 
-    def _give_up(self, cmd: int):
+    def _give_up(self, cmd: int) -> NoReturn:
         self._set_link(False, f"no answer to {_name(Cmd, cmd)}")
         raise UnitTimeout(f"{self.port}: no answer to {_name(Cmd, cmd)} after {1 + self.retries} attempts")
 
