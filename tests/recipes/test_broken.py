@@ -28,8 +28,8 @@ CASES = {
         "allowed here: label, velocity",
     ),
     "missing field": (edit('product = "NT-ARS"\n', ""), "recipe.product", "required field missing"),
-    "missing section": (edit("[stream]\nrate_hz = 100", ""), "stream", "required section missing"),
-    "wrong type": (edit("rate_hz = 100", 'rate_hz = "100"'), "stream.rate_hz", "valid integer"),
+    "missing section": (edit("[stream]\nrate_hz = 500", ""), "stream", "required section missing"),
+    "wrong type": (edit("rate_hz = 500", 'rate_hz = "100"'), "stream.rate_hz", "valid integer"),
     "string for a number": (edit("accel = 360.0", 'accel = "fast"'), "motion.accel", "valid number"),
     "bool for a number": (edit("degrees = 360.0", "degrees = true"), "steps[3].degrees", "valid number"),
     "face not a face": (edit('face = "-z"', 'face = "-w"'), "steps[9].face", "'-w'"),
@@ -53,8 +53,8 @@ CASES = {
         "steps[3].velocity",
         "±300 °/s",
     ),
-    "rate not dividing 500": (edit("rate_hz = 100", "rate_hz = 30"), "stream.rate_hz", "divide 500"),
-    "rate too low": (edit("rate_hz = 100", "rate_hz = 5"), "stream.rate_hz", "≥ 10"),
+    "rate not dividing 500": (edit("rate_hz = 500", "rate_hz = 30"), "stream.rate_hz", "divide 500"),
+    "rate too low": (edit("rate_hz = 500", "rate_hz = 5"), "stream.rate_hz", "≥ 10"),
     "calibrate out of order": (
         edit('phase = "gyro-bias"', 'phase = "gyro-scale-start"'),
         "steps[0].phase",
@@ -195,7 +195,7 @@ def test_the_examples_message_shape(tmp_path):
 
 
 def test_several_problems_are_all_kept(tmp_path):
-    path = write(tmp_path, edit("rate_hz = 100", "rate_hz = 30").replace("settle = 0.5 ", "setle = 0.5 "))
+    path = write(tmp_path, edit("rate_hz = 500", "rate_hz = 30").replace("settle = 0.5 ", "setle = 0.5 "))
     with pytest.raises(RecipeError) as info:
         compile_recipe(path)
     fields = [info.value.field] + [f for f, _ in info.value.more]

@@ -20,7 +20,7 @@ def test_good_recipe_prints_plan_and_totals(capsys):
 
 
 def test_bad_recipe_is_one_line_and_exit_2(tmp_path, capsys):
-    path = write(tmp_path, standard_text().replace("rate_hz = 100", "rate_hz = 7"))
+    path = write(tmp_path, standard_text().replace("rate_hz = 500", "rate_hz = 7"))
     assert check_command(path) == 2
     captured = capsys.readouterr()
     assert captured.out == ""

@@ -36,7 +36,7 @@ def test_compiles_without_warnings(compiled):
     assert warnings == []
     assert plan.recipe_name == "nt-ars-standard"
     assert plan.recipe_sha256 == hashlib.sha256(STANDARD.read_bytes()).hexdigest()
-    assert plan.stream_rate_hz == 100 and plan.settings["agreement_k"] == 4.0
+    assert plan.stream_rate_hz == 500 and plan.settings["agreement_k"] == 4.0
 
 
 def test_calibrate_steps_are_the_manual(compiled):
