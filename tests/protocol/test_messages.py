@@ -30,6 +30,8 @@ from station.protocol.messages import (
     unpack_u8,
 )
 
+pytestmark = pytest.mark.timeout(120)
+
 _INT_RANGES = {"B": (0, 0xFF), "H": (0, 0xFFFF), "h": (-0x8000, 0x7FFF), "I": (0, 0xFFFFFFFF)}
 ALL_CONTENTS = list(range(1, 8))
 

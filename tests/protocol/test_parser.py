@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, SYNC, Frame, FrameParser, encode_frame
 from tests.protocol.golden import VECTORS
+
+pytestmark = pytest.mark.timeout(120)
 
 FRAMES = [Frame(g.ftype, g.seq, g.wire[6:-2]) for g in VECTORS]  # from the frozen bytes, not the codec
 STREAM = b"".join(g.wire for g in VECTORS)
