@@ -54,11 +54,12 @@ def insert_run(conn: Connection, record: RunRecord, stored_at: datetime) -> tupl
             units.insert().values(serial=record.serial, product=record.product, first_seen=record.started_at)
         )
     attempt = record.attempt or next_attempt(conn, record.serial)
-    taken = conn.execute(
-        sa.select(runs.c.run_id).where(runs.c.serial == record.serial, runs.c.attempt == attempt)
-    ).first()
-    if taken is not None:
-        raise ValueError(f"attempt {attempt} of {record.serial} is already stored (run {taken.run_id})")
+    if record.attempt is not None:  # an attempt number we assign ourselves (max + 1) cannot be taken
+        taken = conn.execute(
+            sa.select(runs.c.run_id).where(runs.c.serial == record.serial, runs.c.attempt == attempt)
+        ).first()
+        if taken is not None:
+            raise ValueError(f"attempt {attempt} of {record.serial} is already stored (run {taken.run_id})")
     seq, prev = chain_tail(conn)
     seq += 1
     run, meas, pars = run_rows(record, attempt, stored_at)

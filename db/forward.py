@@ -75,7 +75,7 @@ class ForwardingStore:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        with self.local.engine.begin() as conn:
+        with self.local.write_engine.begin() as conn:
             if (
                 conn.execute(
                     sa.select(forward_state.c.target).where(forward_state.c.target == self.target)
@@ -181,7 +181,7 @@ class ForwardingStore:
             with self.local.engine.connect() as conn:
                 record = load_record(conn, run_id)
             self._central_store().write_run(record.model_copy(update={"attempt": None}))
-            with self.local.engine.begin() as conn:
+            with self.local.write_engine.begin() as conn:
                 conn.execute(
                     forward_state.update()
                     .where(forward_state.c.target == self.target)
@@ -206,7 +206,7 @@ class ForwardingStore:
     def _note_error(self, exc: Exception) -> None:
         msg = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
         try:
-            with self.local.engine.begin() as conn:
+            with self.local.write_engine.begin() as conn:
                 conn.execute(
                     forward_state.update()
                     .where(forward_state.c.target == self.target)

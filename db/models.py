@@ -38,8 +38,20 @@ def _utc(value: datetime) -> datetime:
     return value.astimezone(UTC)
 
 
-class Measurement(BaseModel):
+class _Record(BaseModel):
     model_config = ConfigDict(frozen=True)
+
+    @field_validator("*")
+    @classmethod
+    def _no_nul(cls, v, info):
+        # PostgreSQL text cannot hold NUL: refuse it here rather than have the central store refuse the record
+        # later and stall the forwarding queue behind it.
+        if isinstance(v, str) and "\x00" in v:
+            raise ValueError(f"{info.field_name} contains a NUL character")
+        return v
+
+
+class Measurement(_Record):
 
     name: str = Field(min_length=1, max_length=200)
     value: float | None
@@ -54,8 +66,7 @@ class Measurement(BaseModel):
         return _finite(v, info.field_name)
 
 
-class Parameter(BaseModel):
-    model_config = ConfigDict(frozen=True)
+class Parameter(_Record):
 
     name: str = Field(min_length=1, max_length=200)
     source: ParameterSource
@@ -69,10 +80,8 @@ class Parameter(BaseModel):
         return _finite(v, info.field_name)
 
 
-class RunRecord(BaseModel):
+class RunRecord(_Record):
     """One attempt at calibrating one unit, as the station saw it (times from the station's clock, UTC)."""
-
-    model_config = ConfigDict(frozen=True)
 
     run_id: UUID
     serial: str = Field(min_length=1, max_length=64)

@@ -45,12 +45,16 @@ class RecordStore(UsersMixin):
         self.url = normalize_url(url)
         self.policy = policy or Policy()
         self.clock = clock
+        # Two engines on SQLite: `engine` for reads (and for callers' queries), `write_engine` for appends.
         self.engine = make_engine(self.url, create_dir=create_dir, **engine_kwargs)
+        self.write_engine = self.engine
+        if self.engine.dialect.name == "sqlite":
+            self.write_engine = make_engine(self.url, sqlite_begin="IMMEDIATE", create_dir=create_dir, **engine_kwargs)
         try:
             if migrate_on_open:
-                migrate(self.engine)
+                migrate(self.write_engine)
         except BaseException:
-            self.engine.dispose()
+            self.close()
             raise
 
     @property
@@ -59,6 +63,7 @@ class RecordStore(UsersMixin):
 
     def close(self) -> None:
         self.engine.dispose()
+        self.write_engine.dispose()
 
     def __enter__(self) -> RecordStore:
         return self
@@ -71,7 +76,7 @@ class RecordStore(UsersMixin):
     def write_run(self, record: RunRecord) -> StoredRun:
         """Store one run (idempotent by run_id). The serial must match the policy's pattern."""
         self.policy.check_serial(record.serial)
-        with self.engine.begin() as conn:
+        with self.write_engine.begin() as conn:
             append.lock_chain(conn)
             old = conn.execute(
                 sa.select(runs.c.serial, runs.c.attempt, runs.c.seq, runs.c.row_hash).where(
@@ -123,7 +128,7 @@ class RecordStore(UsersMixin):
         if kind == "correction" and not details:
             raise ValueError("a correction needs details (field: corrected value)")
         at = self.clock()
-        with self.engine.begin() as conn:
+        with self.write_engine.begin() as conn:
             append.lock_chain(conn)
             self._check_disposer(conn, user)
             run = conn.execute(

@@ -31,7 +31,7 @@ def _jsonable(d: dict) -> dict:
 
 
 class UsersMixin:
-    """Mixed into RecordStore (needs self.engine and self.clock)."""
+    """Mixed into RecordStore (needs engine, write_engine, clock)."""
 
     def create_user(self, username: str, role: str, password_hash: str, actor: str = "system") -> dict:
         if role not in ROLES:
@@ -39,7 +39,7 @@ class UsersMixin:
         if not password_hash:
             raise ValueError("password_hash is required (hash it with argon2 before calling)")
         now = self.clock()
-        with self.engine.begin() as conn:
+        with self.write_engine.begin() as conn:
             if conn.execute(sa.select(users.c.username).where(users.c.username == username)).first():
                 raise ValueError(f"user {username!r} already exists")
             conn.execute(
@@ -63,7 +63,7 @@ class UsersMixin:
 
     def _change_user(self, username: str, actor: str, action: str, values: dict, audit_after: dict) -> dict:
         now = self.clock()
-        with self.engine.begin() as conn:
+        with self.write_engine.begin() as conn:
             row = conn.execute(sa.select(users).where(users.c.username == username)).first()
             if row is None:
                 raise KeyError(f"no user {username!r}")
@@ -93,7 +93,7 @@ class UsersMixin:
         token = secrets.token_urlsafe(32)
         digest = hash_token(token)
         now = self.clock()
-        with self.engine.begin() as conn:
+        with self.write_engine.begin() as conn:
             if conn.execute(sa.select(users.c.username).where(users.c.username == username)).first() is None:
                 raise KeyError(f"no user {username!r}")
             conn.execute(
@@ -123,7 +123,7 @@ class UsersMixin:
     def revoke_api_token(self, token: str, actor: str) -> None:
         digest = hash_token(token)
         now = self.clock()
-        with self.engine.begin() as conn:
+        with self.write_engine.begin() as conn:
             row = conn.execute(sa.select(api_tokens).where(api_tokens.c.token_sha256 == digest)).first()
             if row is None:
                 raise KeyError("unknown token")

@@ -18,44 +18,49 @@ from db.schema import runs
 from db.store import RecordStore
 
 ROOT = Path(__file__).resolve().parents[2]
-BATCH = 40
+BATCH = 20
 
 
-def _one_crash(url: str, first: int, rng: random.Random) -> list[uuid.UUID]:
-    """Start a writer, let it acknowledge a random number of runs, kill it at a random moment after that."""
+def _one_crash(zygote: subprocess.Popen, first: int, rng: random.Random) -> list[uuid.UUID]:
+    """Fork a fresh writer, let it acknowledge a random number of runs, SIGKILL it at a random moment after."""
+    zygote.stdin.write(f"{first} {BATCH}\n")
+    zygote.stdin.flush()
+    head = zygote.stdout.readline().split()
+    assert head[0] == "pid", head
+    pid = int(head[1])
+    acked: list[uuid.UUID] = []
+    target = rng.randint(0, BATCH - 1)
+    killed = False
+    while True:
+        if len(acked) >= target and not killed:
+            time.sleep(rng.uniform(0, 0.004))  # land inside a transaction, a commit or an fsync, at random
+            os.kill(pid, signal.SIGKILL)
+            killed = True
+        line = zygote.stdout.readline().strip()
+        if line.startswith("exit") or not line:
+            return acked
+        acked.append(uuid.UUID(line))  # printed after the commit returned: acknowledged, even if read late
+
+
+def test_sigkill_at_random_points_loses_no_acknowledged_run(db_url):
+    seed = random.randrange(1 << 30)
+    rng = random.Random(seed)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.db.crash_writer", url, str(first), str(BATCH)],
+    zygote = subprocess.Popen(
+        [sys.executable, "-m", "tests.db.crash_writer", "--zygote", db_url],
+        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
         cwd=ROOT,
         env=env,
     )
     acked: list[uuid.UUID] = []
-    target = rng.randint(0, BATCH - 1)
     try:
-        while len(acked) < target:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            acked.append(uuid.UUID(line.strip()))
-        time.sleep(rng.uniform(0, 0.004))  # land inside a transaction, a commit or an fsync, at random
-        proc.send_signal(signal.SIGKILL)
-        rest, _ = proc.communicate(timeout=30)
+        for k in range(20):
+            acked += _one_crash(zygote, k * BATCH, rng)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-    # Anything printed before the kill was acknowledged too, even if we had not read it yet.
-    acked += [uuid.UUID(x) for x in rest.split() if len(x) == 36]
-    return acked
-
-
-def test_sigkill_at_random_points_loses_no_acknowledged_run(db_url):
-    seed = random.randrange(1 << 30)
-    rng = random.Random(seed)
-    acked: list[uuid.UUID] = []
-    for k in range(20):
-        acked += _one_crash(db_url, k * BATCH, rng)
+        zygote.stdin.close()
+        zygote.wait(timeout=30)
     store = RecordStore(db_url)
     try:
         with store.engine.connect() as conn:
@@ -64,7 +69,7 @@ def test_sigkill_at_random_points_loses_no_acknowledged_run(db_url):
         assert not missing, f"seed {seed}: {len(missing)} acknowledged run(s) lost"
         res = store.verify()
         assert res.ok, f"seed {seed}: {res.problem}"
-        assert res.runs == len(present) >= len(acked)
+        assert res.runs == len(present) >= len(acked) > 0
         if store.dialect == "sqlite":
             con = sqlite3.connect(store.url.database)
             try:

@@ -58,3 +58,11 @@ def test_sqlite_durability_settings(store):
             assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         else:
             assert conn.exec_driver_sql("SHOW synchronous_commit").scalar() == "on"
+
+
+def test_schema_head_constant_matches_the_migration_scripts():
+    from alembic.script import ScriptDirectory
+
+    from db.engine import SCHEMA_HEAD, alembic_config
+
+    assert ScriptDirectory.from_config(alembic_config()).get_current_head() == SCHEMA_HEAD

@@ -13,14 +13,16 @@ from db.queries import load_record
 from tests.db.helpers import RECIPE_SHA
 
 # PostgreSQL text cannot hold NUL; surrogates are not UTF-8.
-text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=30)
+chars = st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00")
+text = st.text(chars, max_size=30)
+short = st.text(chars, max_size=8)
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 opt = st.none() | finite
 measurement = st.builds(
     Measurement,
     name=text.filter(bool),
     value=opt,
-    unit=st.text(max_size=8),
+    unit=short,
     low=opt,
     high=opt,
     outcome=st.sampled_from(["PASS", "FAIL", "SKIP"]),
@@ -31,7 +33,7 @@ parameter = st.builds(
     source=st.sampled_from(["unit", "host"]),
     value=finite,
     sigma=opt,
-    unit=st.text(max_size=8),
+    unit=short,
 )
 when = st.datetimes(min_value=datetime(2000, 1, 1), max_value=datetime(2100, 1, 1), timezones=st.just(UTC))
 
@@ -40,7 +42,7 @@ when = st.datetimes(min_value=datetime(2000, 1, 1), max_value=datetime(2100, 1, 
 @given(
     started=when,
     operator=text.filter(bool),
-    message=st.none() | st.text(max_size=200).filter(lambda s: "\x00" not in s),
+    message=st.none() | st.text(chars, max_size=200),
     ms=st.lists(measurement, max_size=6),
     ps=st.lists(parameter, max_size=6),
     slot=st.integers(-(2**31), 2**31 - 1),

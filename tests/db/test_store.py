@@ -56,9 +56,7 @@ def test_explicit_attempt_that_is_taken_is_refused(store):
 def test_serial_number_validated_against_configured_pattern(db_url):
     s = RecordStore(db_url, policy=Policy(serial_pattern=r"NTA\d{6}"))
     try:
-        with pytest.raises(
-            SerialNumberError, match=r"'nta-1' does not match the configured pattern /NTA\\d\{6\}/"
-        ):
+        with pytest.raises(SerialNumberError, match=r"'nta-1' does not match the configured pattern /NTA\\d\{6\}/"):
             s.write_run(make_record("nta-1"))
         assert s.write_run(make_record("NTA123456")).attempt == 1
         assert s.chain_head().seq == 1
@@ -75,6 +73,8 @@ def test_model_refuses_naive_times_non_finite_values_and_over_long_fields(store)
         make_record(station="S" * 65)
     with pytest.raises(ValidationError):
         make_record(outcome="MAYBE")
+    with pytest.raises(ValidationError, match="NUL"):
+        make_record(failure_message="bad\x00byte")
 
 
 def test_record_is_json_friendly():
@@ -85,3 +85,13 @@ def test_record_is_json_friendly():
 def test_unknown_run_disposition_is_refused(store, quality_user):
     with pytest.raises(KeyError):
         store.add_disposition(uuid.uuid4(), "scrap", quality_user, "dropped on the floor")
+
+
+def test_a_long_reader_does_not_block_the_writer(store):
+    store.write_run(make_record("NTA000001"))
+    with store.engine.connect() as reader:
+        before = reader.execute(sa.text("SELECT count(*) FROM runs")).scalar()  # read transaction stays open
+        store.write_run(make_record("NTA000002"))  # would wait (then fail) if the reader held the write lock
+        if store.dialect == "sqlite":  # WAL: the reader keeps its snapshot
+            assert reader.execute(sa.text("SELECT count(*) FROM runs")).scalar() == before
+    assert store.chain_head().seq == 2
