@@ -70,8 +70,9 @@ class _Stream:
         self.temp_c = np.where(s["temp_raw"] == TEMP_OPEN_RAW, T_REF_C, raw_t * TEMP_LSB_C)
         accel = np.stack([s[f"a{a}_raw"] for a in AXES3], axis=-1) * ACCEL_LSB_G
         gyro = np.stack([s[f"g{a}_raw"] for a in AXES2], axis=-1) * GYRO_LSB_DPS
-        self.accel = calib.temperature_compensate(accel, self.temp_c, rec.unit_cal["accel_tempco"], T_REF_C)
-        self.gyro = calib.temperature_compensate(gyro, self.temp_c, rec.unit_cal["gyro_tempco"], T_REF_C)
+        cal = rec.unit_cal
+        self.accel = calib.temperature_compensate(accel, self.temp_c, cal.get("accel_tempco", [0.0] * 3), T_REF_C)
+        self.gyro = calib.temperature_compensate(gyro, self.temp_c, cal.get("gyro_tempco", [0.0] * 2), T_REF_C)
 
     def select(self, first: int, last: int) -> np.ndarray:
         return (self.tick >= first) & (self.tick <= last)
@@ -221,13 +222,15 @@ def analyze_unit(rec: UnitRecording, limits: dict[str, Limit], checks: dict | No
         return out
     st = _Stream(rec)
     est, stability, static = _estimate(rec, st, bool(checks.get("autocorr", True)), notes)
-    unit = _unit_values(rec.unit_cal)
+    if not rec.unit_cal:
+        notes.append("no unit calibration recorded: uncompensated, and nothing to compare the host's with")
+    unit = _unit_values(rec.unit_cal) if rec.unit_cal else {}
     for name, v in unit.items():
         out.parameters.append(Parameter(name, "unit", v, None, _punit(name)))
     for name, (v, s) in est.items():
         out.parameters.append(Parameter(name, "host", float(v), float(s), _punit(name)))
     for name in AGREE_PARAMS:
-        if name not in est:
+        if name not in est or name not in unit:
             continue  # its phase is missing: the note says so, and the firmware's code fails the unit
         jd(name, unit[name], _punit(name))
         # the unit reports no sigma: the host's is the same-noise estimate, and with equal windows both use

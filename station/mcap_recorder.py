@@ -1,0 +1,298 @@
+"""One MCAP file per run, written from the document stream: each descriptor becomes a JSON-schema channel,
+each event one JSON message, so Foxglove plots any field by message path (`/unit/<serial>/samples.ax`).
+
+The recording's layout (topics and their data keys) is defined here, so the engine that emits the documents
+and the reader that rebuilds a unit's recording share one definition. See docs/recordings.md."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from station.engine.documents import Descriptor, Document, EventPage, Start, Stop, Subscription, new_uid
+from station.protocol.messages import CAL_FIELDS, TICK_HZ, Content, sample_dtype
+
+log = logging.getLogger(__name__)
+
+# ---- the layout ----------------------------------------------------------------------------------------
+SAMPLES, WINDOWS, CALIBRATION, LINK = "samples", "windows", "calibration", "link"
+PARAMETERS, MEASUREMENTS, RESULT = "parameters", "measurements", "result"
+GIMBAL, STEPS, IO = "gimbal", "steps", "io"
+RUN_START, RUN_STOP, RUN_METADATA = "/run/start", "/run/stop", "run"
+SAMPLES_BLOCK = "samples_block"  # the block mode's topic: one message per page, columns as arrays
+
+
+def unit_stream(serial: str, what: str) -> str:
+    """Descriptor name of one unit's stream, e.g. unit/NTA0010001/samples (its topic adds a leading /)."""
+    return f"unit/{serial}/{what}"
+
+
+def _k(dtype: str, unit: str = "", shape: list | None = None, numpy: str | None = None) -> dict:
+    # "numpy": the value's type on the wire; the recorder writes the shortest text that round-trips it
+    return {"dtype": dtype, "shape": shape or [], "unit": unit, **({"numpy": numpy} if numpy else {})}
+
+
+_UNITS = {"ax": "g", "ay": "g", "az": "g", "gx": "deg/s", "gy": "deg/s", "roll": "deg", "pitch": "deg"}
+_SAMPLE = sample_dtype(Content.RAW | Content.CAL | Content.EULER)
+SAMPLE_KEYS = {"tick": _k("integer", "tick", numpy="<i8"), **{
+    n: _k("integer" if n.endswith("_raw") else "number", "counts" if n.endswith("_raw") else _UNITS[n],
+          numpy=_SAMPLE[n].str) for n in _SAMPLE.names}}
+WINDOW_KEYS = {"kind": _k("string"), "first_tick": _k("integer", "tick"), "last_tick": _k("integer", "tick"),
+               "phase": _k("string"), "face": _k("string"), "result": _k("integer"), "name": _k("string"),
+               "pose": _k("array", "deg", [2]), "axis": _k("string"), "degrees": _k("number", "deg")}
+CALIBRATION_KEYS = {"which": _k("string"), **{name: _k("array", "", [n]) for name, n in CAL_FIELDS}}
+LINK_KEYS = {"frames": _k("integer"), "crc_errors": _k("integer"), "gaps": _k("integer", "ticks"),
+             "expected": _k("integer", "ticks")}
+PARAMETER_KEYS = {"name": _k("string"), "source": _k("string"), "value": _k("number"), "sigma": _k("number"),
+                  "unit": _k("string")}
+MEASUREMENT_KEYS = {"name": _k("string"), "value": _k("number"), "unit": _k("string"), "low": _k("number"),
+                    "high": _k("number"), "outcome": _k("string")}
+RESULT_KEYS = {"outcome": _k("string"), "failure_code": _k("string"), "failure_message": _k("string")}
+GIMBAL_KEYS = {"t": _k("number", "s"), "outer_target": _k("number", "deg"), "inner_target": _k("number", "deg"),
+               "outer": _k("number", "deg"), "inner": _k("number", "deg"), "outer_velocity": _k("number", "deg/s"),
+               "inner_velocity": _k("number", "deg/s"), "status": _k("string")}
+STEP_KEYS = {"index": _k("integer"), "kind": _k("string"), "label": _k("string"), "phase": _k("string"),
+             "predicted_s": _k("number", "s")}
+IO_KEYS = {"serial": _k("string"), "direction": _k("string"), "frame": _k("string"), "seq": _k("integer"),
+           "payload": _k("string", "hex")}
+
+
+def page(descriptor: Descriptor, times: list[float], rows: list[dict]) -> EventPage:
+    return EventPage(descriptor.uid, list(times), {k: [r.get(k) for r in rows] for k in descriptor.data_keys})
+
+
+def documents_for_recording(rec, t0: float = 0.0) -> list[Descriptor | EventPage]:
+    """The documents of one UnitRecording (station.analysis), as the engine emits them; event times are the
+    unit's tick times minus t0 (the run's start on the unit's clock)."""
+    out: list[Descriptor | EventPage] = []
+
+    def emit(what: str, keys: dict, times: list[float], rows: list[dict]) -> None:
+        d = Descriptor(new_uid(), unit_stream(rec.serial, what), keys, source=rec.serial)
+        out.extend([d, page(d, times, rows)])
+
+    s = rec.samples
+    d = Descriptor(new_uid(), unit_stream(rec.serial, SAMPLES), SAMPLE_KEYS, source=rec.serial)
+    out += [d, EventPage(d.uid, (s["tick"] / TICK_HZ - t0).tolist(),
+                         {k: s[k].tolist() for k in SAMPLE_KEYS if k in s.dtype.names})]
+    emit(WINDOWS, WINDOW_KEYS, [w.first_tick / TICK_HZ - t0 for w in rec.windows],
+         [{**asdict(w), "pose": list(w.pose) if w.pose else None} for w in rec.windows])
+    cals = [(which, c) for which, c in (("previous", rec.previous_cal), ("unit", rec.unit_cal),
+                                        ("stored", rec.stored_cal)) if c is not None]
+    end = float(s["tick"][-1] / TICK_HZ - t0) if len(s) else 0.0
+    emit(CALIBRATION, CALIBRATION_KEYS, [end] * len(cals),
+         [{"which": w, **{k: list(map(float, c[k])) for k, _ in CAL_FIELDS}} for w, c in cals])
+    emit(LINK, LINK_KEYS, [end], [dict(rec.link)])
+    return out
+
+
+# ---- the writer --------------------------------------------------------------------------------------------
+_JSON_TYPES = {"number": "number", "integer": "integer", "string": "string", "boolean": "boolean",
+               "array": "array", "object": "object"}
+
+
+def json_schema(d: Descriptor) -> dict:
+    props: dict = {"t": {"type": "number", "description": "s since the run's start"}}
+    for key, spec in d.data_keys.items():
+        typ = _JSON_TYPES.get(str(spec.get("dtype", "")))
+        props[key] = {"description": str(spec.get("unit", ""))}
+        if typ is not None:
+            # None is how a missing value travels (a window without a face, a limit without a bound)
+            props[key]["type"] = [typ, "null"]
+    return {"title": d.name, "type": "object", "properties": props}
+
+
+def _numeric(d: Descriptor) -> bool:
+    return all(spec.get("dtype") in ("number", "integer") and not spec.get("shape") for spec in d.data_keys.values())
+
+
+class McapRecorder:
+    """A lossless DocumentBus subscriber. `run(subscription)` writes in a background thread so JSON encoding
+    never stalls the event loop for a whole page; `handle(doc)` writes synchronously. Any exception is
+    logged and latched in `failed`/`error`: the recorder then stops writing but never raises into the
+    engine. `sample_blocks=True` records samples as one columnar message per page (topic `.../samples_block`)
+    instead of one message per sample, for runs faster than per-sample JSON can keep up with."""
+
+    def __init__(self, path: str | Path, chunk_size: int = 128 * 1024, flush_interval_s: float = 1.0,
+                 sample_blocks: bool = False, compression: CompressionType = CompressionType.ZSTD) -> None:
+        self.path = Path(path)
+        self.sample_blocks = sample_blocks
+        self.error: BaseException | None = None
+        self.messages = 0
+        self.sha256: str | None = None
+        self.size: int | None = None
+        self._file = open(self.path, "wb")  # noqa: SIM115 - lives until finish()
+        self._w = Writer(self._file, chunk_size=chunk_size, compression=compression)
+        self._w.start(profile="", library="nt-ars-station")
+        self._channels: dict[str, tuple[int, Descriptor, str | None]] = {}
+        self._topics: dict[str, int] = {}
+        self._t0_ns = int(time.time() * 1e9)
+        self._flush_interval = flush_interval_s
+        self._last_flush = time.monotonic()
+        self._finished = False
+
+    @property
+    def failed(self) -> bool:
+        return self.error is not None
+
+    # -- entry points --
+    async def run(self, subscription: Subscription) -> None:
+        q: queue.SimpleQueue = queue.SimpleQueue()
+        worker = threading.Thread(target=self._drain, args=(q,), name=f"mcap:{self.path.name}", daemon=True)
+        worker.start()
+        try:
+            async for doc in subscription:
+                q.put(doc)
+        finally:
+            q.put(None)
+            await asyncio.to_thread(worker.join)
+
+    def _drain(self, q: queue.SimpleQueue) -> None:
+        while (doc := q.get()) is not None:
+            self.handle(doc)
+        self.close()
+
+    def handle(self, doc: Document) -> None:
+        if self.failed or self._finished:
+            return
+        try:
+            getattr(self, f"_on_{doc.kind}")(doc)
+            if time.monotonic() - self._last_flush > self._flush_interval:
+                self._w.flush()  # closes the chunk: what a crash leaves behind stays readable up to here
+                self._last_flush = time.monotonic()
+        except Exception as exc:
+            log.exception("MCAP recorder %s failed", self.path)
+            self.error = exc
+
+    def close(self) -> None:
+        """Finish the file (summary, footer) and compute sha256 and size; idempotent."""
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            self._w.finish()
+            self._file.close()
+            self.size = self.path.stat().st_size
+            self.sha256 = hashlib.sha256(self.path.read_bytes()).hexdigest()
+        except Exception as exc:
+            log.exception("MCAP recorder %s could not finish", self.path)
+            self.error = self.error or exc
+
+    # -- documents --
+    def _channel(self, topic: str, schema: dict) -> int:
+        if topic not in self._topics:
+            sid = self._w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+            self._topics[topic] = self._w.register_channel(topic, "json", sid)
+        return self._topics[topic]
+
+    def _json(self, topic: str, t_ns: int, obj: dict) -> None:
+        schema = {"title": topic.strip("/"), "type": "object"}
+        data = json.dumps(_plain(obj), default=str, allow_nan=False).encode()
+        self._w.add_message(self._channel(topic, schema), t_ns, data, t_ns)
+        self.messages += 1
+
+    def _on_start(self, doc: Start) -> None:
+        self._t0_ns = int(doc.time * 1e9)
+        r = doc.recipe or {}
+        meta = {"run_uid": doc.run_uid, "time": repr(doc.time), "station": doc.station, "bay": doc.bay,
+                "operator": doc.operator, "recipe_name": str(r.get("name", "")),
+                "recipe_version": str(r.get("version", "")), "recipe_sha256": str(r.get("sha256", "")),
+                "software_version": doc.software_version, "fixture_id": doc.fixture_id,
+                "serials": ",".join(str(u.get("serial", "")) for u in doc.units), "units": json.dumps(doc.units)}
+        self._w.add_metadata(RUN_METADATA, meta)
+        self._json(RUN_START, self._t0_ns, asdict(doc))
+
+    def _on_stop(self, doc: Stop) -> None:
+        self._json(RUN_STOP, int(doc.time * 1e9), asdict(doc))
+        self._w.flush()
+
+    def _on_descriptor(self, d: Descriptor) -> None:
+        block = self.sample_blocks and d.name.endswith("/" + SAMPLES)
+        topic = "/" + (d.name[: -len(SAMPLES)] + SAMPLES_BLOCK if block else d.name)
+        schema = json_schema(d)
+        if block:
+            schema["properties"] = {k: {"type": "array"} for k in schema["properties"]}
+        cid = self._channel(topic, schema)
+        template = None
+        if _numeric(d) and not block:
+            # a %-template per page (the columns' formats filled in): ~2x faster than json.dumps per event
+            template = '{"t":%%r,' + ",".join(f'"{k}":%s' for k in d.data_keys) + "}"
+        self._channels[d.uid] = (cid, d, "block" if block else template)
+
+    def _on_event_page(self, p: EventPage) -> None:
+        cid, d, how = self._channels[p.descriptor]
+        keys = list(d.data_keys)
+        times = np.asarray(p.time, dtype=float)
+        n = len(times)
+        ns = (self._t0_ns + np.round(times * 1e9)).astype(np.int64).tolist()
+        cols = _numeric_columns(p, d, n) if how is not None and np.all(np.isfinite(times)) else None
+        add = self._w.add_message
+        if how == "block":
+            if cols is not None:
+                fmts = ("%r", *(_fmt(c) for c in cols))
+                data = ("{" + ",".join(f'"{k}":[{",".join(map(f.__mod__, c.tolist()))}]' for k, f, c in
+                                       zip(("t", *keys), fmts, (times, *cols), strict=True)) + "}").encode()
+            else:
+                obj = {"t": times.tolist(), **{k: _column(p.data.get(k, [])) for k in keys}}
+                data = json.dumps(_plain(obj), allow_nan=False).encode()
+            t_ns = ns[0] if ns else self._t0_ns
+            add(cid, t_ns, data, t_ns)
+            self.messages += 1
+            return
+        if cols is not None:
+            tmpl = how % tuple(_fmt(c) for c in cols)
+            for t_ns, row in zip(ns, zip(times.tolist(), *(c.tolist() for c in cols), strict=True), strict=True):
+                add(cid, t_ns, (tmpl % row).encode(), t_ns)
+        else:
+            slow = [_column(p.data[k]) if k in p.data else [None] * n for k in keys]
+            for i, t_ns in enumerate(ns):
+                obj = {"t": float(times[i]), **{k: c[i] for k, c in zip(keys, slow, strict=True)}}
+                add(cid, t_ns, json.dumps(_plain(obj), default=str, allow_nan=False).encode(), t_ns)
+        self.messages += n
+
+
+def _fmt(col: np.ndarray) -> str:
+    # ints exactly; a float32 in 9 significant digits, which round-trips it (and is half float64's text)
+    return "%d" if col.dtype.kind in "iu" else "%.9g" if col.dtype.itemsize == 4 else "%r"
+
+
+def _column(col) -> list:
+    return col.tolist() if isinstance(col, np.ndarray) else list(col)
+
+
+def _numeric_columns(p: EventPage, d: Descriptor, n: int) -> list[np.ndarray] | None:
+    """Columns as numpy arrays of their declared type, or None when a value needs the JSON path (a missing
+    key, None, NaN/inf, or anything not a plain number)."""
+    cols = []
+    for k, spec in d.data_keys.items():
+        if k not in p.data:
+            return None
+        a = np.asarray(p.data[k])
+        if a.shape != (n,) or a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.all(np.isfinite(a))):
+            return None
+        cols.append(a.astype(spec["numpy"]) if "numpy" in spec else a)
+    return cols
+
+
+def _plain(v):
+    """NaN/inf have no JSON spelling (Foxglove rejects them): they travel as null, which the reader turns
+    back into NaN (a NaN measurement is a FAIL either way); numpy values become Python ones."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray | np.generic):
+        return _plain(v.tolist())
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
