@@ -55,18 +55,8 @@ def ts(value: datetime) -> str:
 
 
 def norm(name: str, value: Any) -> Any:
-    if value is None:
-        return None
-    if isinstance(value, UUID):
-        return str(value)
-    if isinstance(value, datetime):
-        return ts(value)
-    if name in FLOAT_FIELDS:
-        # + 0.0 turns -0.0 into 0.0: SQLite stores integral REALs as integers and loses the sign of zero.
-        return float(value) + 0.0
-    if name in INT_FIELDS:
-        return int(value)
-    return value
+    """One field in its canonical (JSON) form."""
+    return _conv(name)(value)
 
 
 def canonical_json(obj: Any) -> str:
@@ -77,21 +67,76 @@ def sha256_hex(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def _pick(row: Mapping[str, Any], fields: Iterable[str]) -> dict[str, Any]:
-    return {f: norm(f, row.get(f)) for f in fields}
+def _f(x: Any) -> float | None:
+    # + 0.0 turns -0.0 into 0.0: SQLite stores integral REALs as integers and loses the sign of zero.
+    return None if x is None else float(x) + 0.0
+
+
+def _i(x: Any) -> int | None:
+    return None if x is None else int(x)
+
+
+def _u(x: Any) -> str | None:
+    return None if x is None else str(x)
+
+
+def _t(x: Any) -> str | None:
+    return None if x is None else ts(x)
+
+
+def _s(x: Any) -> Any:
+    if isinstance(x, UUID):
+        return str(x)
+    return ts(x) if isinstance(x, datetime) else x
+
+
+def _conv(name: str):
+    if name in FLOAT_FIELDS:
+        return _f
+    if name in INT_FIELDS:
+        return _i
+    if name in ("run_id", "event_id"):
+        return _u
+    if name in ("started_at", "ended_at", "stored_at", "at"):
+        return _t
+    return _s
+
+
+# Per-field converters, resolved once: the bulk loader hashes a million runs through these.
+_RUN_CONV = tuple((f, _conv(f)) for f in RUN_FIELDS)
+_AUDIT_CONV = tuple((f, _conv(f)) for f in AUDIT_FIELDS)
 
 
 def run_content(
     run: Mapping[str, Any], measurements: Iterable[Mapping[str, Any]], parameters: Iterable[Mapping[str, Any]]
 ) -> dict[str, Any]:
-    content = _pick(run, RUN_FIELDS)
-    content["measurements"] = [_pick(m, MEASUREMENT_FIELDS) for m in measurements]
-    content["parameters"] = [_pick(p, PARAMETER_FIELDS) for p in parameters]
+    content = {f: conv(run.get(f)) for f, conv in _RUN_CONV}
+    content["measurements"] = [
+        {
+            "name": m["name"],
+            "value": _f(m["value"]),
+            "unit": m["unit"],
+            "low": _f(m["low"]),
+            "high": _f(m["high"]),
+            "outcome": m["outcome"],
+        }
+        for m in measurements
+    ]
+    content["parameters"] = [
+        {
+            "name": p["name"],
+            "source": p["source"],
+            "value": _f(p["value"]),
+            "sigma": _f(p["sigma"]),
+            "unit": p["unit"],
+        }
+        for p in parameters
+    ]
     return content
 
 
 def audit_content(event: Mapping[str, Any]) -> dict[str, Any]:
-    return _pick(event, AUDIT_FIELDS)
+    return {f: conv(event.get(f)) for f, conv in _AUDIT_CONV}
 
 
 def row_hash(table: str, seq: int, prev_hash: str, content: Mapping[str, Any]) -> str:

@@ -52,7 +52,6 @@ class _Record(BaseModel):
 
 
 class Measurement(_Record):
-
     name: str = Field(min_length=1, max_length=200)
     value: float | None
     unit: str = Field(default="", max_length=32)
@@ -67,7 +66,6 @@ class Measurement(_Record):
 
 
 class Parameter(_Record):
-
     name: str = Field(min_length=1, max_length=200)
     source: ParameterSource
     value: float

@@ -49,7 +49,9 @@ class RecordStore(UsersMixin):
         self.engine = make_engine(self.url, create_dir=create_dir, **engine_kwargs)
         self.write_engine = self.engine
         if self.engine.dialect.name == "sqlite":
-            self.write_engine = make_engine(self.url, sqlite_begin="IMMEDIATE", create_dir=create_dir, **engine_kwargs)
+            self.write_engine = make_engine(
+                self.url, sqlite_begin="IMMEDIATE", create_dir=create_dir, **engine_kwargs
+            )
         try:
             if migrate_on_open:
                 migrate(self.write_engine)

@@ -22,7 +22,7 @@ BATCH = 20
 
 
 def _one_crash(zygote: subprocess.Popen, first: int, rng: random.Random) -> list[uuid.UUID]:
-    """Fork a fresh writer, let it acknowledge a random number of runs, SIGKILL it at a random moment after."""
+    """Fork a fresh writer, let it acknowledge a random number of runs, SIGKILL it at a random moment."""
     zygote.stdin.write(f"{first} {BATCH}\n")
     zygote.stdin.flush()
     head = zygote.stdout.readline().split()

@@ -49,11 +49,15 @@ def test_station_faults_do_not_use_up_attempts_but_stay_visible(strict):
 def test_override_changes_status_and_is_audited_with_before_and_after(strict):
     strict.write_run(make_record("NTA000003", "FAIL", 0))
     run_id = runs_by_serial_id(strict, "NTA000003", 1)
-    d = strict.add_disposition(run_id, "override", "qe", "limit was wrong in recipe 1.2 (ECO-7)", new_outcome="PASS")
+    d = strict.add_disposition(
+        run_id, "override", "qe", "limit was wrong in recipe 1.2 (ECO-7)", new_outcome="PASS"
+    )
     assert strict.unit_status("NTA000003").status == "PASS"
     with strict.engine.connect() as conn:
         rec = runs_by_serial(conn, "NTA000003")[0]
-        ev = conn.execute(sa.select(audit_events).where(audit_events.c.action == "disposition.override")).one()
+        ev = conn.execute(
+            sa.select(audit_events).where(audit_events.c.action == "disposition.override")
+        ).one()
     assert rec["outcome"] == "FAIL" and rec["effective_outcome"] == "PASS"  # the run itself is unchanged
     assert rec["dispositions"][0]["justification"].startswith("limit was wrong")
     assert (ev.actor, ev.target_table, ev.target_id) == ("qe", "runs", str(run_id))
@@ -64,7 +68,9 @@ def test_override_changes_status_and_is_audited_with_before_and_after(strict):
 
 def test_later_attempt_supersedes_override_of_earlier_one(strict):
     strict.write_run(make_record("NTA000004", "FAIL", 0))
-    strict.add_disposition(runs_by_serial_id(strict, "NTA000004", 1), "override", "qe", "ok", new_outcome="PASS")
+    strict.add_disposition(
+        runs_by_serial_id(strict, "NTA000004", 1), "override", "qe", "ok", new_outcome="PASS"
+    )
     strict.write_run(make_record("NTA000004", "FAIL", 5))
     assert strict.unit_status("NTA000004").status == "FAIL"
 

@@ -27,12 +27,16 @@ def day(store, quality_user):
         code = "GYRO_NOISE" if i == 10 else None
         biases[i] = 0.001 * (i - 6)
         store.write_run(
-            make_record(f"NTA{i:06d}", outcome, i, station=station, recipe=recipe, bias=biases[i], failure_code=code)
+            make_record(
+                f"NTA{i:06d}", outcome, i, station=station, recipe=recipe, bias=biases[i], failure_code=code
+            )
         )
     store.write_run(make_record("NTA000008", "PASS", 60))
     store.write_run(make_record("NTA000009", "FAIL", 61))
     rid = next(r.run_id for r in find_runs_conn(store, RunFilter(serial="NTA000010")))
-    store.add_disposition(rid, "override", quality_user, "noise test invalid: fan on (NCR-3)", new_outcome="PASS")
+    store.add_disposition(
+        rid, "override", quality_user, "noise test invalid: fan on (NCR-3)", new_outcome="PASS"
+    )
     store.write_run(make_record("NTA000013", "PASS", 24 * 60))
     return store, biases
 
@@ -100,7 +104,9 @@ def test_json_export_is_the_complete_record(day):
     assert r["outcome"] == "FAIL" and r["effective_outcome"] == "PASS"
     assert len(r["measurements"]) == 3 and len(r["parameters"]) == 3
     assert r["artifacts"]["mcap"]["sha256"] == r["mcap_sha256"] and r["chain"]["row_hash"]
-    assert r["audit"][0]["action"] == "disposition.override" and r["audit"][0]["before"] == {"outcome": "FAIL"}
+    assert r["audit"][0]["action"] == "disposition.override" and r["audit"][0]["before"] == {
+        "outcome": "FAIL"
+    }
     assert r["dispositions"][0]["actor"] == "qe1"
 
 

@@ -56,7 +56,9 @@ def test_explicit_attempt_that_is_taken_is_refused(store):
 def test_serial_number_validated_against_configured_pattern(db_url):
     s = RecordStore(db_url, policy=Policy(serial_pattern=r"NTA\d{6}"))
     try:
-        with pytest.raises(SerialNumberError, match=r"'nta-1' does not match the configured pattern /NTA\\d\{6\}/"):
+        with pytest.raises(
+            SerialNumberError, match=r"'nta-1' does not match the configured pattern /NTA\\d\{6\}/"
+        ):
             s.write_run(make_record("nta-1"))
         assert s.write_run(make_record("NTA123456")).attempt == 1
         assert s.chain_head().seq == 1

@@ -28,7 +28,9 @@ ANY_COLUMN = {
 @pytest.fixture
 def filled(store):
     """seq 1-5 runs, 6 user.create, 7 disposition, 8 run."""
-    ids = [store.write_run(make_record(f"NTA00000{i}", "FAIL" if i == 2 else "PASS", i)).run_id for i in range(5)]
+    ids = [
+        store.write_run(make_record(f"NTA00000{i}", "FAIL" if i == 2 else "PASS", i)).run_id for i in range(5)
+    ]
     store.create_user("qe", "quality", "h", actor="admin")
     store.add_disposition(ids[2], "override", "qe", "retested offline", new_outcome="PASS")
     ids.append(store.write_run(make_record("NTA000009", "PASS", 20)).run_id)
