@@ -19,6 +19,7 @@ from station.results import Measurement, Parameter, judge
 T_REF_C = 25.0
 AXES3, AXES2 = ("x", "y", "z"), ("x", "y")
 FACE_PHASES = ("face-pass1", "face-pass2")
+MIN_CAPTURE = 100  # fewer samples of a 1000-sample capture than this is a broken link, not a capture
 AGREE_PARAMS = (*(f"gyro.bias.{a}" for a in AXES2), *(f"gyro.scale.{a}" for a in AXES2),
                 *(f"accel.bias.{a}" for a in AXES3), *(f"accel.scale.{a}" for a in AXES3), "accel.tilt")
 PARAM_UNITS = {"gyro.bias": "deg/s", "gyro.scale": "", "accel.bias": "g", "accel.scale": "", "accel.G": "",
@@ -94,16 +95,20 @@ def _captures(rec: UnitRecording, st: _Stream, notes: list[str]):
     faces: dict[str, dict[str, calib.StaticCapture]] = {p: {} for p in FACE_PHASES}
     prev: Window | None = None
     for w in (w for w in rec.windows if w.kind == "calibrate"):
-        if _ok(w):
+        present = int(st.select(w.first_tick, w.last_tick).sum())
+        if _ok(w) and present < MIN_CAPTURE:
+            notes.append(f"{w.phase} {w.face or ''}: only {present} samples recorded, capture not used")
+        elif _ok(w):
             cap = st.capture(w)
             if w.phase in ("turn-x", "turn-y") and prev is not None:
                 m = (st.tick > prev.last_tick) & (st.tick < w.first_tick)
-                turns[w.phase[-1]] = calib.Turn(st.t[m], st.gyro[m], axis=w.phase[-1])
+                if m.sum() >= 2:
+                    turns[w.phase[-1]] = calib.Turn(st.t[m], st.gyro[m], axis=w.phase[-1])
             elif w.phase in FACE_PHASES:
                 face = w.face or calib.detect_face(cap.accel.mean(axis=0))
                 faces[w.phase][face] = cap
             static[w.phase or "?"] = cap
-            missing = (w.last_tick - w.first_tick + 1) - cap.t.size
+            missing = (w.last_tick - w.first_tick + 1) - present
             if missing:
                 notes.append(f"{w.phase} {w.face or ''}: {missing} samples missing from the capture")
         prev = w

@@ -49,7 +49,7 @@ def compare_parameters(analysis: UnitAnalysis, recorded_params: list[dict]) -> d
         diff = abs(p.value - value) if math.isfinite(value) else math.inf
         if diff > REPRODUCE_REL * max(1.0, abs(value)):
             worst["ok"] = False
-        if diff >= worst["diff"] and (worst["name"] is None or diff > worst["diff"]):
+        if worst["name"] is None or diff > worst["diff"]:
             worst.update(name=r["name"], diff=diff)
     return worst
 
