@@ -24,10 +24,10 @@ from pathlib import Path
 
 import sqlalchemy as sa
 
-from db import chain
+from db import bulk
 from db.append import chain_tail
 from db.queries import RunFilter, failure_pareto, runs_by_serial, yields
-from db.schema import measurements, parameters, runs, units
+from db.schema import units
 from db.store import RecordStore
 
 T0 = datetime(2024, 1, 1, tzinfo=UTC)
@@ -50,9 +50,6 @@ M_NAMES = [
 ]
 P_NAMES = ["accel.bias.x", "accel.bias.y", "accel.bias.z", "gyro.bias.x"]
 RECIPE_SHA = hashlib.sha256(b"cal-basic 2.1").hexdigest()
-RUN_COLS = [c.name for c in runs.columns]
-M_COLS = [c.name for c in measurements.columns]
-P_COLS = [c.name for c in parameters.columns]
 
 
 class Generator:
@@ -65,7 +62,7 @@ class Generator:
         self.next_serial = 1
         self.retest: list[tuple[str, int]] = []
 
-    def run(self, i: int) -> tuple[dict, list[dict], list[dict], bool]:
+    def run(self, i: int) -> tuple[dict, list[dict], list[dict], dict | None]:
         rng = self.rng
         if self.retest and rng.random() < 0.5:
             serial, attempt = self.retest.pop(0)
@@ -79,120 +76,35 @@ class Generator:
         start = T0 + self.step * i + timedelta(microseconds=rng.randrange(1_000_000))
         run_id = uuid.UUID(int=rng.getrandbits(128), version=4)
         code = rng.choices(CODES, CODE_WEIGHTS)[0] if fail else None
-        run = dict(
-            run_id=run_id,
-            serial=serial,
-            product="NT-ARS",
-            attempt=attempt,
-            station=STATIONS[i % 8],
-            bay="BAY-A",
-            slot=i % 4,
-            operator=f"op{i % 23:02d}",
-            recipe_name="cal-basic",
-            recipe_version="2.1",
-            recipe_sha256=RECIPE_SHA,
-            software_version="0.1.0",
-            fixture_id=f"FX-{i % 8:04d}",
-            started_at=start,
-            ended_at=start + timedelta(seconds=95),
-            outcome="FAIL" if fail else "PASS",
-            failure_code=code,
-            failure_message=f"{code} out of limits" if fail else None,
-            mcap_path=f"runs/{serial}-{attempt}.mcap",
-            mcap_sha256=hashlib.sha256(run_id.bytes).hexdigest(),
-            mcap_size=rng.randrange(20_000_000, 60_000_000),
-            stored_at=start + timedelta(seconds=96),
-        )
-        meas = []
-        for k in range(self.n_meas):
-            v = rng.gauss(0.0, 0.002)
-            failed = fail and k == 0
-            meas.append(
-                dict(
-                    run_id=run_id,
-                    idx=k,
-                    name=M_NAMES[k % len(M_NAMES)],
-                    value=0.02 if failed else v,
-                    unit="g",
-                    low=-0.01,
-                    high=0.01,
-                    outcome="FAIL" if failed else "PASS",
-                )
-            )
-        pars = [
-            dict(
-                run_id=run_id,
-                idx=k,
-                name=P_NAMES[k % len(P_NAMES)],
-                source="host",
-                value=meas[k % self.n_meas]["value"] if self.n_meas else 0.0,
-                sigma=1e-4,
-                unit="g",
-            )
-            for k in range(self.n_par)
-        ]
-        return run, meas, pars, new_unit
+        # fmt: off
+        run = dict(run_id=run_id, serial=serial, product="NT-ARS", attempt=attempt, station=STATIONS[i % 8],
+                   bay="BAY-A", slot=i % 4, operator=f"op{i % 23:02d}", recipe_name="cal-basic",
+                   recipe_version="2.1", recipe_sha256=RECIPE_SHA, software_version="0.1.0",
+                   fixture_id=f"FX-{i % 8:04d}", started_at=start, ended_at=start + timedelta(seconds=95),
+                   outcome="FAIL" if fail else "PASS", failure_code=code,
+                   failure_message=f"{code} out of limits" if fail else None,
+                   mcap_path=f"runs/{serial}-{attempt}.mcap",
+                   mcap_sha256=hashlib.sha256(run_id.bytes).hexdigest(),
+                   mcap_size=rng.randrange(20_000_000, 60_000_000), stored_at=start + timedelta(seconds=96))
+        meas = [dict(run_id=run_id, idx=k, name=M_NAMES[k % len(M_NAMES)], unit="g", low=-0.01, high=0.01,
+                     value=0.02 if fail and k == 0 else rng.gauss(0.0, 0.002),
+                     outcome="FAIL" if fail and k == 0 else "PASS")
+                for k in range(self.n_meas)]
+        pars = [dict(run_id=run_id, idx=k, name=P_NAMES[k % len(P_NAMES)], source="host", sigma=1e-4,
+                     unit="g", value=meas[k % self.n_meas]["value"] if self.n_meas else 0.0)
+                for k in range(self.n_par)]
+        # fmt: on
+        unit = {"serial": serial, "product": "NT-ARS", "first_seen": start} if new_unit else None
+        return run, meas, pars, unit
 
-
-def _chunks(gen: Generator, first_seq: int, prev: str, chunk: int):
-    """Yield (units, runs, measurements, parameters) lists of `chunk` runs, chained as the store would."""
-    seq = first_seq
-    u, r, m, p = [], [], [], []
-    for i in range(gen.n_runs):
-        run, meas, pars, new_unit = gen.run(i)
-        if new_unit:
-            u.append({"serial": run["serial"], "product": "NT-ARS", "first_seen": run["started_at"]})
-        h = chain.row_hash("runs", seq, prev, chain.run_content(run, meas, pars))
-        run.update(seq=seq, prev_hash=prev, row_hash=h)
-        r.append(run)
-        m += meas
-        p += pars
-        seq, prev = seq + 1, h
-        if len(r) == chunk:
-            yield u, r, m, p
-            u, r, m, p = [], [], [], []
-    if r:
-        yield u, r, m, p
-
-
-_ESC = str.maketrans({"\\": "\\\\", "\t": "\\t", "\n": "\\n", "\r": "\\r"})
-
-
-def _field(v) -> str:
-    if v is None:
-        return "\\N"
-    if isinstance(v, str):
-        return v.translate(_ESC)
-    if isinstance(v, datetime):
-        return v.isoformat()
-    return repr(v) if isinstance(v, float) else str(v)
-
-
-def copy_text(cols: list[str], rows: list[dict]) -> str:
-    """Rows in COPY text format (tab-separated, \\N for NULL, backslash escapes)."""
-    return "".join("\t".join([_field(r[c]) for c in cols]) + "\n" for r in rows)
+    def items(self):
+        return (self.run(i) for i in range(self.n_runs))
 
 
 def _produce(q, gen: Generator, first_seq: int, prev: str, chunk: int) -> None:
     """In a second process: generate, hash and format chunks, so that the loader only streams them to COPY."""
-    for u, r, m, p in _chunks(gen, first_seq, prev, chunk):
-        n = len(u) + len(r) + len(m) + len(p)
-        q.put(
-            (
-                n,
-                [
-                    (
-                        "units",
-                        ["serial", "product", "first_seen"],
-                        copy_text(["serial", "product", "first_seen"], u),
-                    ),
-                    ("runs", RUN_COLS, copy_text(RUN_COLS, r)),
-                    ("measurements", M_COLS, copy_text(M_COLS, m)),
-                    ("parameters", P_COLS, copy_text(P_COLS, p)),
-                ],
-                r[-1]["serial"],
-            )
-        )
+    for c in bulk.chain_chunks(gen.items(), first_seq, prev, chunk):
+        q.put((sum(map(len, c)), bulk.copy_blobs(c)))
     q.put(None)
 
 
@@ -205,46 +117,20 @@ def _load_pg(store: RecordStore, gen: Generator, seq: int, prev: str, chunk: int
     raw = store.engine.raw_connection()
     try:
         if not fk_checks:
-            # Replica mode skips the per-row foreign-key triggers (superuser only); validate_fks() then checks
-            # the same references in one pass after the load, and its time counts as load time.
+            # Replica mode skips the per-row foreign-key triggers (superuser only); bulk.orphans() checks the
+            # same references in one pass after the load, and its time counts as load time.
             with raw.cursor() as cur:
                 cur.execute("SET session_replication_role = replica")
         while (item := q.get()) is not None:
-            n, blobs, _ = item
-            with raw.cursor() as cur:
-                for table, cols, text in blobs:
-                    with cur.copy(f"COPY {table} ({', '.join(cols)}) FROM STDIN") as cp:
-                        cp.write(text)
-            raw.commit()  # one transaction per chunk: an interrupted load keeps a valid chain prefix
-            n_rows += n
+            bulk.copy_into(raw, item[1])
+            n_rows += item[0]
     finally:
         raw.close()
         proc.join(timeout=10)
-    gen.next_serial = _max_serial(store) + 1  # the generator's state lived in the producer process
-    return n_rows
-
-
-def validate_fks(store: RecordStore) -> None:
-    checks = [
-        ("runs", "serial", "units", "serial"),
-        ("measurements", "run_id", "runs", "run_id"),
-        ("parameters", "run_id", "runs", "run_id"),
-    ]
-    with store.engine.connect() as conn:
-        for child, col, parent, pcol in checks:
-            q = (
-                f"SELECT count(*) FROM {child} c WHERE NOT EXISTS "
-                f"(SELECT 1 FROM {parent} p WHERE p.{pcol} = c.{col})"
-            )
-            orphans = conn.execute(sa.text(q)).scalar()
-            if orphans:
-                raise RuntimeError(f"{orphans} row(s) of {child} refer to no {parent}")
-
-
-def _max_serial(store: RecordStore) -> int:
-    with store.engine.connect() as conn:
+    with store.engine.connect() as conn:  # the generator's state lived in the producer process
         top = conn.execute(sa.select(sa.func.max(units.c.serial))).scalar()
-    return int(top[3:]) if top else 0
+    gen.next_serial = int(top[3:]) + 1 if top else 1
+    return n_rows
 
 
 def load(store: RecordStore, gen: Generator, chunk: int, fk_checks: bool = True) -> dict:
@@ -253,18 +139,17 @@ def load(store: RecordStore, gen: Generator, chunk: int, fk_checks: bool = True)
     t0 = time.perf_counter()
     if store.dialect == "postgresql":
         n_rows = _load_pg(store, gen, seq, prev, chunk, fk_checks)
-        if not fk_checks:
-            validate_fks(store)
         with store.engine.connect() as conn:
+            bad = {} if fk_checks else {k: v for k, v in bulk.orphans(conn).items() if v}
             conn.execute(sa.text("ANALYZE"))
+        if bad:
+            raise RuntimeError(f"rows referring to nothing after the load: {bad}")
     else:
         n_rows = 0
-        for u, r, m, p in _chunks(gen, seq + 1, prev, chunk):
+        for c in bulk.chain_chunks(gen.items(), seq + 1, prev, chunk):
             with store.write_engine.begin() as conn:
-                for table, rows in ((units, u), (runs, r), (measurements, m), (parameters, p)):
-                    if rows:
-                        conn.execute(table.insert(), rows)
-            n_rows += len(u) + len(r) + len(m) + len(p)
+                bulk.insert_chunk(conn, c)
+            n_rows += sum(map(len, c))
     dt = time.perf_counter() - t0
     return {"load_seconds": round(dt, 1), "rows": n_rows, "rows_per_second": round(n_rows / dt)}
 
