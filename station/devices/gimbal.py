@@ -153,14 +153,18 @@ class MoveStatus:
     a move cut short without an alarm (a STOP from another client) also ends as MoveTimeout."""
 
     def __init__(self, driver: GimbalDriver, targets: Mapping[str, float], starts: Mapping[str, float],
-                 timeout_s: float) -> None:
+                 timeout_s: float, t0: float | None = None) -> None:
         self.targets, self._starts, self.timeout_s = dict(targets), dict(starts), timeout_s
         self.done = self.success = False
         self.exception: BaseException | None = None
         self.progress = 0.0
         self.last: GimbalStatus | None = None
         self._driver, self._loop = driver, asyncio.get_running_loop()
-        self._t0, self._t1 = self._loop.time(), None
+        # elapsed_s counts from before the first START; the deadline from the last START's answer, so a slow
+        # request (or a stalled process, many simulated seconds at 20×) does not eat the motion's margin.
+        now = self._loop.time()
+        self._t0, self._t1 = now if t0 is None else t0, None
+        self._deadline = now + timeout_s / driver.time_scale
         self._stop_reason: GimbalError | None = None
         self._wake = asyncio.Event()
         self._callbacks: list[Callable[[MoveStatus], None]] = []
@@ -192,7 +196,6 @@ class MoveStatus:
 
     async def _run(self) -> None:
         d = self._driver
-        deadline = self._t0 + self.timeout_s / d.time_scale
         try:
             while True:
                 sts = {a: await d.read_axis(a) for a in self.targets}
@@ -207,7 +210,7 @@ class MoveStatus:
                     self._verify(sts)
                     self.progress = 1.0
                     return
-                if self._loop.time() >= deadline:
+                if self._loop.time() >= self._deadline:
                     raise MoveTimeout(f"move to {self.targets} not done after {self.elapsed_s:.3f} s "
                                       f"(timeout {self.timeout_s:.3f} s): {sts}")
                 with contextlib.suppress(TimeoutError):
@@ -414,6 +417,7 @@ class GimbalDriver:
         timeout = self._timeout(sts, goals, velocity, accel, decel) if timeout_s is None else timeout_s
         self._interrupt(tuple(goals), "superseded by a new move")
         started: list[str] = []
+        t0 = asyncio.get_running_loop().time()  # before the first START: elapsed_s never undercounts
         try:
             for a, goal in goals.items():
                 self._goals[a] = goal
@@ -422,7 +426,7 @@ class GimbalDriver:
         except BaseException:
             await self.stop_quietly(started)  # never leave one axis of a pair running alone
             raise
-        status = MoveStatus(self, goals, {a: sts[a].position for a in goals}, timeout)
+        status = MoveStatus(self, goals, {a: sts[a].position for a in goals}, timeout, t0)
         self._moves.add(status)
         return status
 
