@@ -11,4 +11,4 @@ DEFECTS = {"2": "loose-mount", "3": "noisy"}
 @pytest.fixture(scope="session")
 def sim_run():
     """One simulated run of three units, shared by the analysis and recorder tests (about 80 simulated s)."""
-    return asyncio.run(run_station(units=3, speed=40, seed=21, defects=DEFECTS))
+    return asyncio.run(run_station(units=3, speed=20, seed=21, defects=DEFECTS))

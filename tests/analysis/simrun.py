@@ -15,7 +15,16 @@ import numpy as np
 from fixtures.bay import BaySettings, SimBay
 from fixtures.unit.procedure import CAPTURE_SAMPLES
 from station.analysis import UnitRecording, Window
-from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content
+from station.protocol.messages import (
+    FACES,
+    TICK_HZ,
+    CalData,
+    CalResult,
+    Cmd,
+    Content,
+    Status,
+    StreamStart,
+)
 from tests.simclient import FACE_POSES, UnitClient, pumped_sleep
 
 CONTENT = Content.RAW | Content.CAL | Content.EULER
@@ -58,7 +67,7 @@ def last_tick(c: UnitClient) -> int:
     return int(c.blocks[-1].ticks[-1]) if c.blocks else -1
 
 
-async def clock_ticks(bay, clients, timeout: float = 10.0) -> list[int]:
+async def clock_ticks(bay, clients, timeout: float = 60.0) -> list[int]:
     """Each unit's tick for the clock's now, once its samples up to there have arrived. Windows are taken from
     the clock, not from what has arrived, because a loaded machine lets the world (and the stream) lag."""
     ticks = [int(bay.clock.now() * TICK_HZ) - u._tick0 for u in bay.units]
@@ -84,12 +93,40 @@ def samples_of(c: UnitClient) -> np.ndarray:
     return out
 
 
+async def request(c: UnitClient, cmd: int, payload: bytes = b"", tries: int = 4):
+    """A command whose answer may be lost: on a loaded machine the world catches up in blocks of up to
+    1000 samples, more than a pty holds, and the answer drops with the samples. Only idempotent commands
+    are retried (a repeated CALIBRATE answers BUSY, which means the same: the capture runs)."""
+    for attempt in range(tries):
+        try:
+            return await c.request(cmd, payload, timeout=2.0)
+        except TimeoutError:
+            if attempt == tries - 1:
+                raise
+
+
+async def calibrate(bay, c: UnitClient) -> int:
+    """The command's result: its event, or the status' last result if the event was lost the same way."""
+    n = len(c.events)
+    await request(c, Cmd.CALIBRATE)
+    end = bay.clock.now() + 2.0 * CAPTURE_SAMPLES / TICK_HZ
+    while len(c.events) <= n:
+        if bay.clock.now() > end:
+            st = Status.unpack((await request(c, Cmd.STATUS)).payload)
+            if st.last_result != CalResult.PENDING:
+                return int(st.last_result)
+            end = bay.clock.now() + 0.5
+        c.pump()
+        await asyncio.sleep(0.005)
+    return int(c.events[n].result)
+
+
 async def _calibrate(bay, clients, starts, windows, phase, face):
-    results = await asyncio.gather(*(c.calibrate() for c in clients))
+    results = await asyncio.gather(*(calibrate(bay, c) for c in clients))
     for i, r in enumerate(results):
         first = starts[i][-1]
         windows[i].append(Window("calibrate", first, first + CAPTURE_SAMPLES - 1, phase=phase, face=face,
-                                 result=int(r.result)))
+                                 result=r))
     return results
 
 
@@ -101,9 +138,9 @@ async def run_station(units: int = 2, speed: float = 40, seed: int = 21, defects
         starts = [spy_capture_starts(u) for u in bay.units]
         windows: list[list[Window]] = [[] for _ in clients]
         await bay.clock.sleep(0.3)
-        previous = [(await c.get_cal(1)).values for c in clients]
+        previous = [CalData.unpack((await request(c, Cmd.GET_CAL, b"\x01")).payload).values for c in clients]
         # every port at once: a port nobody reads while another waits for its answer overflows its pty
-        await asyncio.gather(*(c.stream(500, CONTENT) for c in clients))
+        await asyncio.gather(*(request(c, Cmd.STREAM_START, StreamStart(500, CONTENT).pack()) for c in clients))
         await pumped_sleep(bay, clients, 0.5)
         for phase, face, pose in steps:
             if pose is not None:
@@ -121,7 +158,7 @@ async def run_station(units: int = 2, speed: float = 40, seed: int = 21, defects
         await move(bay, clients, degrees, 0.0)
         for i, last in enumerate(await clock_ticks(bay, clients)):
             windows[i].append(Window("verify_turn", firsts[i], last, name=name, axis=axis, degrees=degrees))
-        await asyncio.gather(*(c.request(Cmd.STREAM_STOP) for c in clients))
+        await asyncio.gather(*(request(c, Cmd.STREAM_STOP) for c in clients))
         await pumped_sleep(bay, clients, 0.2)
         recs = []
         for i, c in enumerate(clients):

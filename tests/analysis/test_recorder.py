@@ -100,7 +100,7 @@ def mcap_file(tmp_path_factory, recs):
 
 
 @pytest.fixture(scope="module")
-def block_file(tmp_path_factory, docs):
+def block_file(tmp_path_factory, recs, docs):
     """The same run with samples in blocks: analyze reads either, and blocks are ~8x faster to read."""
     path = tmp_path_factory.mktemp("rec") / "run-blocks.mcap"
     return path, asyncio.run(record(path, docs, sample_blocks=True)), recs
