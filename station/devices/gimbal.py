@@ -198,6 +198,7 @@ class MoveStatus:
         d = self._driver
         try:
             while True:
+                polled_at = self._loop.time()  # judge the deadline by when the status was asked for
                 sts = {a: await d.read_axis(a) for a in self.targets}
                 self.last = GimbalStatus(sts)
                 if self._stop_reason is not None:
@@ -210,7 +211,7 @@ class MoveStatus:
                     self._verify(sts)
                     self.progress = 1.0
                     return
-                if self._loop.time() >= self._deadline:
+                if polled_at >= self._deadline:
                     raise MoveTimeout(f"move to {self.targets} not done after {self.elapsed_s:.3f} s "
                                       f"(timeout {self.timeout_s:.3f} s): {sts}")
                 with contextlib.suppress(TimeoutError):
