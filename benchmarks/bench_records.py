@@ -139,7 +139,7 @@ def load(store: RecordStore, gen: Generator, chunk: int, fk_checks: bool = True)
     t0 = time.perf_counter()
     if store.dialect == "postgresql":
         n_rows = _load_pg(store, gen, seq, prev, chunk, fk_checks)
-        with store.engine.connect() as conn:
+        with store.engine.begin() as conn:  # committed: a rolled-back ANALYZE leaves the planner blind
             bad = {} if fk_checks else {k: v for k, v in bulk.orphans(conn).items() if v}
             conn.execute(sa.text("ANALYZE"))
         if bad:
@@ -186,8 +186,8 @@ def _timed(fn, repeat: int) -> tuple[float, object]:
     return best * 1000, out
 
 
-def queries(store: RecordStore, gen: Generator, lookups: int, days: int) -> dict:
-    rng = random.Random(1)
+def queries(store: RecordStore, gen: Generator, lookups: int, days: int, seed: int) -> dict:
+    rng = random.Random(seed)
     serials = [f"NTA{rng.randrange(1, gen.next_serial):08d}" for _ in range(lookups)]
     lat = []
     with store.engine.connect() as conn:
@@ -231,6 +231,10 @@ def main(argv: list[str] | None = None) -> dict:
         action="store_true",
         help="PostgreSQL: skip per-row FK checks during COPY, verify the references after the load",
     )
+    ap.add_argument("--lookup-seed", type=int, default=None, help="serials to look up (default: random)")
+    ap.add_argument(
+        "--queries-only", action="store_true", help="do not load; time the queries on --db as it is"
+    )
     args = ap.parse_args(argv)
     store = RecordStore(args.db)
     try:
@@ -240,10 +244,18 @@ def main(argv: list[str] | None = None) -> dict:
             "runs": args.runs,
             "measurements_per_run": args.measurements,
             "parameters_per_run": args.parameters,
-            **load(store, gen, args.chunk, not args.no_fk_checks),
-            **disk(store),
         }
-        out.update(queries(store, gen, args.lookups, args.days))
+        if args.queries_only:  # time the queries on a database loaded before
+            with store.engine.connect() as conn:
+                top = conn.execute(sa.select(sa.func.max(units.c.serial))).scalar()
+            gen.next_serial = int(top[3:]) + 1
+        else:
+            out.update(
+                fk_checks_during_load=not args.no_fk_checks,
+                **load(store, gen, args.chunk, not args.no_fk_checks),
+            )
+        out.update(disk(store))
+        out.update(queries(store, gen, args.lookups, args.days, args.lookup_seed))
         if args.verify:
             t = time.perf_counter()
             res = store.verify()
