@@ -43,12 +43,13 @@ def require_pg() -> None:
 
 
 @contextlib.contextmanager
-def temp_database(prefix: str = "records_test"):
-    """Create a uniquely named database, yield its URL, drop it (even with sessions still attached)."""
+def temp_database(prefix: str = "records_test", template: str | None = None):
+    """Create a uniquely named database (a copy of `template` if given), yield its URL, drop it (even with
+    sessions still attached)."""
     require_pg()
     name = f"{prefix}_{uuid.uuid4().hex[:12]}"
     with _connect() as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
+        conn.execute(f'CREATE DATABASE "{name}"' + (f' TEMPLATE "{template}"' if template else ""))
     try:
         yield make_url(admin_url()).set(database=name).render_as_string(hide_password=False)
     finally:

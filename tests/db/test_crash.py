@@ -42,7 +42,8 @@ def _one_crash(zygote: subprocess.Popen, first: int, rng: random.Random) -> list
         acked.append(uuid.UUID(line))  # printed after the commit returned: acknowledged, even if read late
 
 
-def test_sigkill_at_random_points_loses_no_acknowledged_run(db_url):
+def test_sigkill_at_random_points_loses_no_acknowledged_run(empty_db_url):
+    db_url = empty_db_url  # from empty: the first writers may be killed while migrating
     seed = random.randrange(1 << 30)
     rng = random.Random(seed)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

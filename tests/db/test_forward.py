@@ -17,7 +17,8 @@ from tests.db.tcp_proxy import TcpProxy
 
 
 @pytest.fixture
-def central(db_url, tmp_path):
+def central(empty_db_url, tmp_path):
+    db_url = empty_db_url
     """(url the station uses, bring_up(), take_down() or None): PostgreSQL behind a proxy; SQLite on a 'mount'
     directory that does not exist until it is brought up (a lost network share)."""
     u = make_url(db_url)
@@ -45,7 +46,8 @@ def _wait(cond, timeout=20.0):
     return False
 
 
-def test_central_down_during_a_batch_of_50(central, db_url, tmp_path):
+def test_central_down_during_a_batch_of_50(central, empty_db_url, tmp_path):
+    db_url = empty_db_url
     central_url, bring_up, take_down = central
     fwd = ForwardingStore(
         f"sqlite:///{tmp_path / 'station' / 'records.sqlite'}",

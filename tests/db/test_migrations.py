@@ -11,7 +11,8 @@ from db.schema import RECORD_TABLES, metadata
 from db.store import RecordStore
 
 
-def test_open_migrates_empty_database_to_head(db_url):
+def test_open_migrates_empty_database_to_head(empty_db_url):
+    db_url = empty_db_url
     engine = make_engine(db_url)
     with engine.connect() as conn:
         assert sa.inspect(conn).get_table_names() == []
