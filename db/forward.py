@@ -10,6 +10,7 @@ central store recognises by its run_id (idempotent). The central store assigns i
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from datetime import datetime
 from typing import Any
@@ -127,18 +128,13 @@ class ForwardingStore:
 
     def flush(self, timeout: float) -> bool:
         """Wait until nothing is pending (True) or the timeout passes (False)."""
-        deadline = threading.Event()
-        timer = threading.Timer(timeout, deadline.set)
-        timer.start()
-        try:
-            while not deadline.is_set():
-                if self.pending_count == 0:
-                    return True
-                self._wake.set()
-                deadline.wait(0.05)
-            return self.pending_count == 0
-        finally:
-            timer.cancel()
+        deadline = time.monotonic() + timeout
+        while self.pending_count:
+            if time.monotonic() >= deadline:
+                return False
+            self._wake.set()
+            time.sleep(0.05)
+        return True
 
     # -- the forwarding thread ----------------------------------------------------------------------------
 

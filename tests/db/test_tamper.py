@@ -52,16 +52,16 @@ def drop_triggers(store: RecordStore) -> None:
             raw(store, f"DROP TRIGGER {t}_append_only ON {t}", f"DROP TRIGGER {t}_no_truncate ON {t}")
 
 
-@pytest.mark.parametrize("table", RECORD_TABLES)
-def test_triggers_refuse_raw_update_and_delete(filled, table):
+def test_triggers_refuse_raw_update_and_delete_on_every_record_table(filled):
     store, _ = filled
-    col = ANY_COLUMN[table]
-    for sql in (f"UPDATE {table} SET {col} = {col}", f"DELETE FROM {table}"):
-        with pytest.raises(DBAPIError, match="append-only"):
-            raw(store, sql)
-    if store.dialect == "postgresql":
-        with pytest.raises(DBAPIError, match="append-only"):
-            raw(store, f"TRUNCATE {table} CASCADE")
+    for table in RECORD_TABLES:
+        col = ANY_COLUMN[table]
+        for sql in (f"UPDATE {table} SET {col} = {col}", f"DELETE FROM {table}"):
+            with pytest.raises(DBAPIError, match="append-only"):
+                raw(store, sql)
+        if store.dialect == "postgresql":
+            with pytest.raises(DBAPIError, match="append-only"):
+                raw(store, f"TRUNCATE {table} CASCADE")
     assert store.verify().ok
 
 
