@@ -28,9 +28,13 @@ async def procedure(speed: float, units: int) -> dict:
         await bay.clock.sleep(0.3)
         t_sim, t_wall, t_cpu = bay.clock.now(), time.monotonic(), cpu_s()
         results = await run_procedure(bay, clients)
-        out = {"commands": len(results), "all_ok": all(r.result == 0 for step in results for r in step),
-               "sim_s": round(bay.clock.now() - t_sim, 2), "wall_s": round(time.monotonic() - t_wall, 2),
-               "cpu_s": round(cpu_s() - t_cpu, 2)}
+        out = {
+            "commands": len(results),
+            "all_ok": all(r.result == 0 for step in results for r in step),
+            "sim_s": round(bay.clock.now() - t_sim, 2),
+            "wall_s": round(time.monotonic() - t_wall, 2),
+            "cpu_s": round(cpu_s() - t_cpu, 2),
+        }
         for c in clients:
             c.close()
         return out
@@ -55,10 +59,15 @@ async def streaming(speed: float, units: int, seconds: float) -> dict:
             missing += (ticks[-1] - ticks[0] + 1) - len(ticks) if ticks else 0
         for c in clients:
             c.close()
-        return {"units": units, "sim_s": round(sim, 2), "samples": samples,
-                "samples_per_unit_per_s": round(samples / units / sim, 1),
-                "cpu_ms_per_unit_per_sim_s": round(1000 * cpu / units / sim, 2),
-                "missing_ticks_inside_received_range": missing, "loop_overruns": bay.loop_overruns}
+        return {
+            "units": units,
+            "sim_s": round(sim, 2),
+            "samples": samples,
+            "samples_per_unit_per_s": round(samples / units / sim, 1),
+            "cpu_ms_per_unit_per_sim_s": round(1000 * cpu / units / sim, 2),
+            "missing_ticks_inside_received_range": missing,
+            "loop_overruns": bay.loop_overruns,
+        }
 
 
 def main() -> None:
@@ -67,8 +76,15 @@ def main() -> None:
     p.add_argument("--units", type=int, default=1)
     p.add_argument("--stream-seconds", type=float, default=20)
     a = p.parse_args()
-    print(json.dumps({"procedure": asyncio.run(procedure(a.speed, a.units)),
-                      "streaming_500hz": asyncio.run(streaming(a.speed, a.units, a.stream_seconds))}, indent=1))
+    print(
+        json.dumps(
+            {
+                "procedure": asyncio.run(procedure(a.speed, a.units)),
+                "streaming_500hz": asyncio.run(streaming(a.speed, a.units, a.stream_seconds)),
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -62,7 +62,9 @@ class _Stream:
     """The samples in physical units, temperature-compensated with the unit's factory coefficients."""
 
     def __init__(self, rec: UnitRecording) -> None:
-        s = np.sort(rec.samples, order="tick") if len(rec.samples) else rec.samples
+        s = rec.samples
+        if len(s) > 1 and not np.all(np.diff(s["tick"]) > 0):  # the stream arrives in order; a file may not
+            s = np.sort(s, order="tick")
         self.s, self.tick = s, s["tick"].astype(np.int64)
         self.t = self.tick / TICK_HZ
         raw_t = s["temp_raw"].astype(float)

@@ -4,6 +4,7 @@ to its last complete chunk; `truncated` says so."""
 
 from __future__ import annotations
 
+import base64
 import json
 import logging
 from dataclasses import dataclass, field
@@ -15,6 +16,7 @@ from mcap.stream_reader import StreamReader
 
 from station.analysis import UnitRecording, Window
 from station.mcap_recorder import (
+    BLOCK_ENCODING,
     CALIBRATION,
     LINK,
     MEASUREMENTS,
@@ -116,6 +118,9 @@ def _message(run: RunRecording, ch: Channel, msg: Message, items: dict) -> None:
         block = topic.endswith("/" + SAMPLES_BLOCK)
         if block:  # the block mode's samples read back exactly like per-sample messages
             topic = topic[: -len(SAMPLES_BLOCK)] + SAMPLES
+            if obj.get("encoding") == BLOCK_ENCODING:
+                dtypes = obj["dtypes"]
+                obj = {k: np.frombuffer(base64.b64decode(obj[k]), dtype=dt).tolist() for k, dt in dtypes.items()}
         items.setdefault(topic, []).append((block, obj))
         run.log_times.setdefault(topic, []).append(msg.log_time)
 

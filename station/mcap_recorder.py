@@ -7,6 +7,7 @@ and the reader that rebuilds a unit's recording share one definition. See docs/r
 from __future__ import annotations
 
 import asyncio
+import base64
 import hashlib
 import json
 import logging
@@ -31,6 +32,8 @@ PARAMETERS, MEASUREMENTS, RESULT = "parameters", "measurements", "result"
 GIMBAL, STEPS, IO = "gimbal", "steps", "io"
 RUN_START, RUN_STOP, RUN_METADATA = "/run/start", "/run/stop", "run"
 SAMPLES_BLOCK = "samples_block"  # the block mode's topic: one message per page, columns as arrays
+BLOCK_ENCODING = "base64-le"  # how block mode writes its columns
+PLOT = "plot"  # block mode: every n-th sample as its own message, so Foxglove plots it against time
 
 
 def unit_stream(serial: str, what: str) -> str:
@@ -66,6 +69,8 @@ STEP_KEYS = {"index": _k("integer"), "kind": _k("string"), "label": _k("string")
              "predicted_s": _k("number", "s")}
 IO_KEYS = {"serial": _k("string"), "direction": _k("string"), "frame": _k("string"), "seq": _k("integer"),
            "payload": _k("string", "hex")}
+UNIT_TOPICS = {SAMPLES: SAMPLE_KEYS, WINDOWS: WINDOW_KEYS, CALIBRATION: CALIBRATION_KEYS, LINK: LINK_KEYS,
+               PARAMETERS: PARAMETER_KEYS, MEASUREMENTS: MEASUREMENT_KEYS, RESULT: RESULT_KEYS}
 
 
 def page(descriptor: Descriptor, times: list[float], rows: list[dict]) -> EventPage:
@@ -124,9 +129,12 @@ class McapRecorder:
     instead of one message per sample, for runs faster than per-sample JSON can keep up with."""
 
     def __init__(self, path: str | Path, chunk_size: int = 128 * 1024, flush_interval_s: float = 1.0,
-                 sample_blocks: bool = False, compression: CompressionType = CompressionType.ZSTD) -> None:
+                 sample_blocks: bool = False, compression: CompressionType = CompressionType.ZSTD,
+                 plot_every: int = 10) -> None:
         self.path = Path(path)
         self.sample_blocks = sample_blocks
+        self.plot_every = plot_every
+        self._plots: dict[str, tuple[int, str]] = {}
         self.error: BaseException | None = None
         self.messages = 0
         self.sha256: str | None = None
@@ -223,6 +231,10 @@ class McapRecorder:
         if block:
             schema["properties"] = {k: {"type": "array"} for k in schema["properties"]}
         cid = self._channel(topic, schema)
+        if block and _numeric(d):
+            plot_topic = "/" + d.name[: -len(SAMPLES)] + PLOT
+            self._plots[d.uid] = (self._channel(plot_topic, json_schema(d)),
+                                  '{"t":%%r,' + ",".join(f'"{k}":%s' for k in d.data_keys) + "}")
         template = None
         if _numeric(d) and not block:
             # a %-template per page (the columns' formats filled in): ~2x faster than json.dumps per event
@@ -239,15 +251,19 @@ class McapRecorder:
         add = self._w.add_message
         if how == "block":
             if cols is not None:
-                fmts = ("%r", *(_fmt(c) for c in cols))
-                data = ("{" + ",".join(f'"{k}":[{",".join(map(f.__mod__, c.tolist()))}]' for k, f, c in
-                                       zip(("t", *keys), fmts, (times, *cols), strict=True)) + "}").encode()
+                # columns as base64 of their little-endian bytes: lossless, and 20x cheaper than number text
+                arrays = dict(zip(("t", *keys), (times, *cols), strict=True))
+                data = json.dumps({"encoding": BLOCK_ENCODING, "dtypes": {k: a.dtype.str for k, a in arrays.items()},
+                                   **{k: base64.b64encode(np.ascontiguousarray(a).tobytes()).decode()
+                                      for k, a in arrays.items()}}).encode()
             else:
                 obj = {"t": times.tolist(), **{k: _column(p.data.get(k, [])) for k in keys}}
                 data = json.dumps(_plain(obj), allow_nan=False).encode()
             t_ns = ns[0] if ns else self._t0_ns
             add(cid, t_ns, data, t_ns)
             self.messages += 1
+            if cols is not None and p.descriptor in self._plots:
+                self._plot(p.descriptor, ns, times, cols)
             return
         if cols is not None:
             tmpl = how % tuple(_fmt(c) for c in cols)
@@ -259,6 +275,19 @@ class McapRecorder:
                 obj = {"t": float(times[i]), **{k: c[i] for k, c in zip(keys, slow, strict=True)}}
                 add(cid, t_ns, json.dumps(_plain(obj), default=str, allow_nan=False).encode(), t_ns)
         self.messages += n
+
+
+    def _plot(self, uid: str, ns: list[int], times: np.ndarray, cols: list[np.ndarray]) -> None:
+        pid, template = self._plots[uid]
+        ticks = cols[0]  # the samples' first key is their tick
+        keep = np.flatnonzero(ticks % self.plot_every == 0)
+        if not len(keep):
+            return
+        tmpl = template % tuple(_fmt(c) for c in cols)
+        sel = [c[keep].tolist() for c in cols]
+        for i, row in zip(keep.tolist(), zip(times[keep].tolist(), *sel, strict=True), strict=True):
+            self._w.add_message(pid, ns[i], (tmpl % row).encode(), ns[i])
+        self.messages += len(keep)
 
 
 def _fmt(col: np.ndarray) -> str:

@@ -3,6 +3,7 @@ continuity bookkeeping (missing ticks) for the link statistics."""
 
 from __future__ import annotations
 
+import functools
 import logging
 
 import numpy as np
@@ -14,6 +15,7 @@ _WRAP = 1 << 32  # ticks are u32 on the wire
 _MIN_ALLOC = 4096
 
 
+@functools.cache
 def tick_dtype(content: int) -> np.dtype:
     return np.dtype([("tick", "<i8"), *sample_dtype(content).descr])
 

@@ -48,8 +48,10 @@ ALL_CONTENT = int(Content.RAW | Content.CAL | Content.EULER)
 CAPTURE_TICKS = 1000  # one calibration capture: 1000 samples, 2 s
 CAPTURE_S = CAPTURE_TICKS / TICK_HZ
 POLL_S = 0.002  # wall-clock read poll period
+READ_BUDGET = 1 << 18  # bytes taken per wake-up at most
+LINK_MIN_WALL_S = 2.0  # a stream silent this long in wall time is a lost link, however fast the simulation
 STALL_S = 0.03  # wall-clock idle time after which a buffered partial frame is taken for junk
-MIN_WALL_S = 0.02  # no wait shorter than this in wall time, however fast the simulation runs
+MIN_WALL_S = 0.25  # no wait shorter than this in wall time: a busy event loop answers late, whatever the speed
 _TAIL = MAX_PAYLOAD + OVERHEAD  # the parser never holds more than one frame's bytes
 _REPLY = {Cmd.IDENTIFY: Resp.IDENTITY, Cmd.STATUS: Resp.STATUS, Cmd.GET_CAL: Resp.CAL_DATA}
 
@@ -335,7 +337,7 @@ class UnitDriver:
         loop = asyncio.get_running_loop()
         while True:
             try:
-                data = self._ser.read(65536)  # timeout=0: returns what is there
+                data = self._drain()
             except (serial.SerialException, OSError) as exc:
                 self._port_failed(exc)
                 return
@@ -347,9 +349,19 @@ class UnitDriver:
                 self._deliver(self._parser.feed(data), now)
             elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
                 self._unstick(now)
-            if self.streaming and self._link_ok and now - self._last_frame > self._wall(self.link_timeout_s):
+            silent = max(LINK_MIN_WALL_S, self.link_timeout_s / self.time_scale)
+            if self.streaming and self._link_ok and now - self._last_frame > silent:
                 self._set_link(False, "stream silent")
             await asyncio.sleep(0 if data else POLL_S)
+
+    def _drain(self) -> bytes:
+        # a pty hands out a few KiB per read: take all that is there (bounded), so a busy event loop that
+        # wakes this reader rarely still keeps up with a fast stream
+        chunks, total = [], 0
+        while total < READ_BUDGET and (data := self._ser.read(65536)):  # timeout=0: what is there
+            chunks.append(data)
+            total += len(data)
+        return b"".join(chunks)
 
     def _unstick(self, now: float) -> None:
         # the line is idle and the parser waits for the rest of a frame: the bytes it holds started with a

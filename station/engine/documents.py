@@ -8,6 +8,7 @@ import asyncio
 import logging
 import time
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -46,8 +47,8 @@ class EventPage:
     events' times (simulated/station seconds since the run's start)."""
 
     descriptor: str
-    time: list[float]
-    data: dict[str, list[Any]]
+    time: Sequence[float]  # a list or a numpy array
+    data: dict[str, Sequence[Any]]  # columns: lists or numpy arrays (high-rate samples stay arrays)
     kind: Literal["event_page"] = "event_page"
 
 

@@ -9,12 +9,12 @@ import logging
 from station.results import Outcome
 
 log = logging.getLogger(__name__)
-PUMP_WALL_S = 0.05
+PUMP_WALL_S = 0.02
 GIMBAL_POLL_S = 0.1  # on the fixture's clock
 
 
 async def stream_pump(engine) -> None:
-    while True:
+    while not engine.monitors_stopped:
         pump_once(engine)
         await asyncio.sleep(PUMP_WALL_S)
 
@@ -22,22 +22,22 @@ async def stream_pump(engine) -> None:
 def pump_once(engine) -> None:
     for slot in engine.slots:
         drv = slot.driver
-        if slot.serial is None or not getattr(drv, "is_open", False):
+        if slot.serial is None or not slot.opened:
             continue
-        new = drv.samples.since(slot.last_tick)
+        new = drv.samples.since(slot.last_tick + 1)
         if len(new):
             slot.chunks.append(new)
             slot.last_tick = int(new["tick"][-1])
             engine.units.emit_samples(slot, new)
         if slot.active and not drv.link_ok:
             slot.fail(Outcome.ERROR, "LINK_LOST", f"slot {slot.slot + 1}: the unit's link dropped "
-                      f"({drv.link_error or 'no frames'})")
+                      f"({drv.link_reason})")
             log.warning("unit %s: link lost", slot.name)
 
 
 async def gimbal_monitor(engine) -> None:
     failures = 0
-    while True:
+    while not engine.monitors_stopped:
         try:
             status = await engine.gimbal.read()
             failures = 0

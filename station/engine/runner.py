@@ -7,11 +7,11 @@ it comes back with its previous non-volatile calibration."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import time
 from dataclasses import dataclass
 
+from station.devices.gimbal_profile import GimbalError, GimbalFault, MoveTimeout
 from station.engine import documents as docs
 from station.engine.control import Interrupter, RunInterrupted
 from station.engine.monitors import gimbal_monitor, stream_pump
@@ -73,6 +73,7 @@ class Engine:
         self.units = UnitSteps(self)
         self.pose = (0.0, 0.0)  # last commanded pose
         self.turn_start_ticks: dict[int, int] = {}
+        self.monitors_stopped = False
 
     # ---- control, from the operator, the API or a monitor ------------------------------------------
     def now(self) -> float:
@@ -129,10 +130,10 @@ class Engine:
 
     # ---- the run -------------------------------------------------------------------------------------
     async def run(self) -> RunReport:
-        self.sm.fire("start")
         started = time.time()
         self._t0 = time.monotonic()
         self._emit_start()
+        self.sm.fire("start")
         exit_status, reason = "success", "completed"
         tasks: list[asyncio.Task] = []
         try:
@@ -192,7 +193,7 @@ class Engine:
         if isinstance(step, Move):
             await self._move(step.outer, step.inner, step.velocity, step.accel)
         elif isinstance(step, Turn):
-            self.turn_start_ticks = {s.slot: s.last_tick for s in self.slots}
+            self.turn_start_ticks = await self.units.unit_ticks()
             outer, inner = self.pose
             if step.axis == "x":
                 outer += step.degrees
@@ -222,15 +223,27 @@ class Engine:
 
     async def _move(self, outer: float, inner: float, velocity: float, accel: float) -> None:
         self.pose = (outer, inner)
-        status = await self.gimbal.move(outer=outer, inner=inner, velocity=velocity, accel=accel)
-        await status.wait()
+        try:
+            status = await self.gimbal.move(outer=outer, inner=inner, velocity=velocity, accel=accel, decel=accel)
+            await status.wait()
+        except GimbalFault as exc:
+            if exc.name == "ESTOP" or (exc.status is not None and exc.status.estop):
+                raise RunInterrupted("estop", "ESTOP", f"emergency stop on the {exc.axis} axis") from exc
+            raise RunInterrupted("fault", f"GIMBAL_{exc.name}", f"gimbal {exc.axis} axis: alarm {exc.code} "
+                                 f"({exc.name}) during a move to ({outer:g}, {inner:g})") from exc
+        except MoveTimeout as exc:
+            raise RunInterrupted("fault", "GIMBAL_MOVE_TIMEOUT", f"the gimbal did not reach ({outer:g}, "
+                                 f"{inner:g}): {exc}") from exc
+        except GimbalError as exc:
+            raise RunInterrupted("fault", "GIMBAL_LINK", f"the gimbal stopped answering: {exc}") from exc
 
     async def _cleanup(self, tasks: list[asyncio.Task]) -> None:
+        # a flag as well as cancel(): a library deep in a monitor's await may swallow one cancellation
+        self.monitors_stopped = True
         for task in tasks:
             task.cancel()
-        for task in tasks:
-            with contextlib.suppress(BaseException):
-                await task
+        if tasks:
+            await asyncio.wait(tasks, timeout=2.0)
         estopped = self.interrupter.reason is not None and self.interrupter.reason.kind in ("estop", "fault")
         try:
             if estopped:

@@ -30,6 +30,7 @@ class UnitSlot:
     unit_cal: dict | None = None
     stored_cal: dict | None = None
     saved: bool = False
+    opened: bool = False  # the driver's port is open (closed again by cleanup)
     measurements: list[Measurement] = field(default_factory=list)
     parameters: list[Parameter] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 
 import numpy as np
 
 from station import analysis
+from station import mcap_recorder as layout
 from station.engine import documents as docs
 from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
@@ -23,6 +25,7 @@ CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for
 class UnitSteps:
     def __init__(self, engine) -> None:
         self.e = engine
+        self._analysis_lock = asyncio.Lock()
 
     @property
     def active(self) -> list[UnitSlot]:
@@ -45,6 +48,7 @@ class UnitSteps:
     async def _prepare_one(self, slot: UnitSlot) -> None:
         drv = slot.driver
         await drv.open()
+        slot.opened = True
         ident = await drv.identify()
         slot.serial, slot.firmware = ident.serial, ident.firmware
         if slot.expected_serial and ident.serial != slot.expected_serial:
@@ -85,7 +89,8 @@ class UnitSteps:
     async def verify_pose(self, step: VerifyPose) -> None:
         status = await self.e.gimbal.read()
         pose = (status.outer.position, status.inner.position)
-        firsts = {s.slot: s.last_tick + 1 for s in self.active}
+        firsts = await self.unit_ticks()
+        firsts = {k: v + 1 for k, v in firsts.items()}
         n = round(step.seconds * TICK_HZ)
         await self.e.sleep(step.seconds)
         await self._wait_for_ticks({k: v + n - 1 for k, v in firsts.items()})
@@ -95,10 +100,23 @@ class UnitSteps:
             slot.windows.append(w)
             self._emit(slot, "windows", [_window_dict(w)])
 
+    async def unit_ticks(self) -> dict[int, int]:
+        """Each active unit's own current tick, asked of the unit: the stream arrives a little late."""
+        ticks: dict[int, int] = {}
+
+        async def ask(slot: UnitSlot) -> None:
+            st = await slot.driver.status()
+            ticks[slot.slot] = slot.driver.samples.unwrap(st.tick)
+
+        await self._each(ask)
+        return ticks
+
     async def verify_turn(self, step: VerifyTurn) -> None:
+        ends = await self.unit_ticks()
+        await self._wait_for_ticks(ends)
         for slot in self.active:
             first = self.e.turn_start_ticks.get(slot.slot, slot.last_tick) + 1
-            w = analysis.Window("verify_turn", first, slot.last_tick, name=step.name, axis=step.axis,
+            w = analysis.Window("verify_turn", first, ends[slot.slot], name=step.name, axis=step.axis,
                                 degrees=step.degrees)
             slot.windows.append(w)
             self._emit(slot, "windows", [_window_dict(w)])
@@ -123,7 +141,11 @@ class UnitSteps:
             slot.unit_cal = _values(await slot.driver.get_cal(0))
             self._emit(slot, "calibration", [{"which": "unit", **slot.unit_cal}])
         rec = self.recording(slot)
-        result = analysis.analyze_unit(rec, self.e.plan.limits, self.e.plan.settings)
+        # seconds of numpy work: off the event loop, so streams, monitors and the other units go on
+        t0 = time.monotonic()
+        async with self._analysis_lock:  # one at a time: several threads of numpy would starve the loop
+            result = await asyncio.to_thread(analysis.analyze_unit, rec, self.e.plan.limits, self.e.plan.settings)
+        log.info("unit %s analysed in %.2f s", slot.name, time.monotonic() - t0)
         slot.parameters, slot.notes = list(result.parameters), list(result.notes)
         slot.measurements = [m for m in result.measurements if m.name != "readback.match"]
         self._emit(slot, "parameters", [p.to_dict() for p in slot.parameters])
@@ -172,13 +194,16 @@ class UnitSteps:
 
     async def _cleanup_one(self, slot: UnitSlot) -> None:
         drv = slot.driver
-        if not getattr(drv, "is_open", False):
+        if not slot.opened:
             return
         try:
             await drv.stream_stop()
             if slot.outcome != Outcome.PASS:
                 if slot.saved and slot.previous_cal is not None:
-                    await drv.restore(slot.previous_cal)  # it saved but then failed: put the old one back
+                    # it saved but then failed: put the previous calibration back (factory unlock)
+                    await drv.unlock()
+                    await drv.set_cal(slot.previous_cal)
+                    await drv.save()
                 await drv.reboot()  # RAM from NVM: the previous calibration is active again
             self._emit(slot, "link", [drv.link_stats()])
         except Exception as exc:
@@ -186,19 +211,13 @@ class UnitSteps:
             slot.notes.append(f"cleanup failed: {exc}")
         finally:
             await drv.close()
+            slot.opened = False
 
     # ---- documents -----------------------------------------------------------------------------------
     def _describe(self, slot: UnitSlot) -> None:
-        from station.protocol.messages import sample_dtype
-
-        keys = {"tick": {"dtype": "integer"}} | {
-            name: {"dtype": "integer" if dt.kind == "i" else "number"}
-            for name, (dt, _) in sample_dtype(int(STREAM_CONTENT)).fields.items()}
-        self.e.bus.emit(docs.Descriptor(f"unit/{slot.name}/samples", f"unit/{slot.name}/samples", keys,
-                                        source=slot.port))
-        for topic in ("windows", "calibration", "link", "parameters", "measurements", "result"):
-            self.e.bus.emit(docs.Descriptor(f"unit/{slot.name}/{topic}", f"unit/{slot.name}/{topic}", {},
-                                            source=slot.port))
+        for topic, keys in layout.UNIT_TOPICS.items():
+            name = f"unit/{slot.name}/{topic}"
+            self.e.bus.emit(docs.Descriptor(name, name, keys, source=slot.port))
 
     def _emit(self, slot: UnitSlot, topic: str, events: list[dict]) -> None:
         if not events:
@@ -210,8 +229,8 @@ class UnitSteps:
     def emit_samples(self, slot: UnitSlot, samples: np.ndarray) -> None:
         if slot.tick_offset is None:  # put the unit's ticks on the run's clock, once
             slot.tick_offset = self.e.now() - int(samples["tick"][-1]) / TICK_HZ
-        t = (samples["tick"] / TICK_HZ + slot.tick_offset).tolist()
-        data = {name: samples[name].tolist() for name in samples.dtype.names}
+        t = samples["tick"] / TICK_HZ + slot.tick_offset
+        data = {name: samples[name] for name in samples.dtype.names}  # arrays: the recorder takes columns
         self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/samples", t, data))
 
     def emit_gimbal(self, status) -> None:

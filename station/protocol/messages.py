@@ -5,6 +5,7 @@ events) carry seq 0."""
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass, fields
 from enum import IntEnum, IntFlag
@@ -269,6 +270,7 @@ _PARTS = {
 }
 
 
+@functools.cache
 def sample_dtype(content: int) -> np.dtype:
     parts: list[tuple[str, str]] = []
     for flag in (Content.RAW, Content.CAL, Content.EULER):

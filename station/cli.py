@@ -1,0 +1,128 @@
+"""`station`: run a plate, check a recipe, bench work on one unit, analyze a recording, the records."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import signal
+import sys
+from pathlib import Path
+
+from station import __version__
+
+EXIT_OK, EXIT_NOT_PASSED, EXIT_USAGE = 0, 1, 2
+
+
+def data_dir(args) -> Path:
+    return Path(getattr(args, "data_dir", None) or os.environ.get("STATION_DATA_DIR") or "./var")
+
+
+def db_url(args) -> str:
+    from db.engine import default_url
+
+    return getattr(args, "db", None) or os.environ.get("STATION_DB") or default_url(str(data_dir(args)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="station", description=__doc__)
+    p.add_argument("--version", action="version", version=f"station {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="calibrate one plate of units from a recipe")
+    r.add_argument("--recipe", required=True, help="recipe TOML file")
+    where = r.add_mutually_exclusive_group(required=True)
+    where.add_argument("--sim", type=int, metavar="N", help="an in-process simulated bay of N units")
+    where.add_argument("--gimbal", metavar="URL", help="tcp://HOST:PORT or rtu:///dev/ttyX?baud=115200")
+    r.add_argument("--unit", action="append", default=[], metavar="PORT",
+                   help="a unit's serial port (/dev/ttyUSB0, socket://HOST:PORT), once per slot")
+    r.add_argument("--serial", action="append", default=[], metavar="SERIAL",
+                   help="the scanned serial number of each slot, in slot order (checked against the unit)")
+    r.add_argument("--speed", type=float, default=1.0,
+                   help="simulator speed; against a separate simulator, scales the station's timeouts and settles")
+    r.add_argument("--seed", type=int, default=1, help="--sim: draws the units' errors and serials")
+    r.add_argument("--defect", action="append", default=[], metavar="SERIAL=MODE", help="--sim: give a unit a defect")
+    r.add_argument("--operator", default=os.environ.get("USER", "operator"))
+    r.add_argument("--station", default="station-1", dest="station_name")
+    r.add_argument("--bay", default="bay-1")
+    r.add_argument("--fixture-id", default=None)
+    r.add_argument("--json", action="store_true", help="print one JSON result instead of tables")
+    r.add_argument("--no-records", action="store_true", help="do not write to the records store")
+    _common(r)
+    r.set_defaults(func=cmd_run)
+
+    rc = sub.add_parser("recipe", help="recipes")
+    rs = rc.add_subparsers(dest="recipe_cmd", required=True)
+    chk = rs.add_parser("check", help="validate a recipe and print its plan with the predicted duration")
+    chk.add_argument("file")
+    chk.add_argument("--json", action="store_true")
+    chk.set_defaults(func=lambda a: _lazy("station.recipes.check", "check_command")(a.file, a.json))
+
+    u = sub.add_parser("unit", help="bench work on one unit")
+    u.add_argument("action", choices=("info", "stream", "cal-get", "reset"))
+    u.add_argument("--port", required=True)
+    u.add_argument("--seconds", type=float, default=2.0, help="stream: how long")
+    u.add_argument("--rate", type=int, default=50, help="stream: samples per second")
+    u.add_argument("--speed", type=float, default=1.0, help="time scale of a simulated unit")
+    u.add_argument("--json", action="store_true")
+    u.set_defaults(func=lambda a: _lazy("station.bench", "unit_command")(a))
+
+    an = sub.add_parser("analyze", help="re-compute a run's parameters and measurements from its MCAP file")
+    an.add_argument("file")
+    an.add_argument("--json", action="store_true")
+    an.set_defaults(func=lambda a: _lazy("station.analyze_cmd", "analyze_command")(a.file, a.json))
+
+    from db.cli import add_records_parser
+
+    add_records_parser(sub)
+    return p
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data-dir", default=None, help="where runs and records go (default $STATION_DATA_DIR or ./var)")
+    p.add_argument("--db", default=None, help="records store URL (default $STATION_DB, else SQLite in the data dir)")
+
+
+def _lazy(module: str, name: str):
+    import importlib
+
+    return getattr(importlib.import_module(module), name)
+
+
+def cmd_run(args) -> int:
+    from station.recipes.compiler import compile_recipe
+    from station.recipes.errors import RecipeError
+
+    try:
+        plan, warnings = compile_recipe(args.recipe)
+    except RecipeError as exc:
+        print(f"station: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.speed < 1.0:
+        print("station: --speed must be >= 1", file=sys.stderr)
+        return EXIT_USAGE
+    if args.gimbal and not args.unit:
+        print("station: --gimbal needs at least one --unit PORT", file=sys.stderr)
+        return EXIT_USAGE
+    for w in warnings:
+        print(f"station: warning: {w}", file=sys.stderr)
+    from station.run_cli import run_command
+
+    return asyncio.run(run_command(args, plan))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

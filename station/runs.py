@@ -1,0 +1,105 @@
+"""One plate run end to end: drivers, engine, MCAP recorder, progress, records. The CLI and the station
+service call `run_plate`; nothing here knows whether the bay is simulated."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import datetime as dt
+import logging
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from station import __version__
+from station.devices.gimbal import GimbalDriver
+from station.devices.unit import UnitDriver
+from station.engine.documents import DocumentBus
+from station.engine.plan import Plan
+from station.engine.runner import Engine, RunReport, StationInfo
+from station.engine.slots import UnitSlot
+from station.mcap_recorder import McapRecorder
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class BayEndpoints:
+    gimbal_url: str  # tcp://host:port or rtu:///dev/ttyX
+    unit_ports: list[str]
+    serials: list[str | None] = field(default_factory=list)  # what the operator scanned, per slot
+
+
+@dataclass
+class PlateResult:
+    report: RunReport
+    mcap_path: Path
+    mcap_sha256: str | None
+    mcap_size: int | None
+    run_ids: dict[int, uuid.UUID]  # per slot: the record's id
+    stored: list = field(default_factory=list)  # the records store's acknowledgements
+
+
+def _utc(ts: float) -> dt.datetime:
+    return dt.datetime.fromtimestamp(ts, dt.UTC)
+
+
+async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: Path, writer=None,
+                    time_scale: float = 1.0, observers: list | None = None,
+                    on_engine=None) -> PlateResult:
+    """Run `plan` on one plate. `observers` are callables taking a DocumentBus (e.g. a progress view)
+    and returning a task; `on_engine` receives the engine as soon as it exists (for abort/e-stop)."""
+    bus = DocumentBus()
+    runs_dir = data_dir / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    gimbal = GimbalDriver(bay.gimbal_url, time_scale=time_scale)
+    slots = [UnitSlot(i, port, UnitDriver(port, time_scale=time_scale),
+                      expected_serial=(bay.serials[i] if i < len(bay.serials) else None) or None)
+             for i, port in enumerate(bay.unit_ports)]
+    engine = Engine(plan, gimbal, slots, info, bus, time_scale)
+    mcap_path = runs_dir / f"{stamp}_{info.bay}_{engine.run_uid[:8]}.mcap"
+    # samples as columnar blocks (lossless, cheap) plus every 10th as its own message for Foxglove's plots
+    recorder = McapRecorder(mcap_path, sample_blocks=True)
+    tasks = [asyncio.create_task(recorder.run(bus.subscribe("mcap")), name="mcap")]
+    tasks += [obs(bus) for obs in observers or []]
+    if on_engine is not None:
+        on_engine(engine)
+    try:
+        await gimbal.connect()
+        report = await engine.run()
+    finally:
+        bus.close()
+        for t in tasks:
+            with contextlib.suppress(Exception):
+                await t
+        await gimbal.close()
+    result = PlateResult(report, mcap_path, recorder.sha256, recorder.size,
+                         {s.slot: uuid.uuid4() for s in slots})
+    if recorder.failed:
+        log.error("the MCAP recorder failed: %s", recorder.failed)
+    if writer is not None:
+        for slot in slots:
+            if slot.serial or slot.expected_serial:
+                result.stored.append(writer.write_run(run_record(plan, info, report, slot, result)))
+    return result
+
+
+def run_record(plan: Plan, info: StationInfo, report: RunReport, slot: UnitSlot, result: PlateResult):
+    from db.models import Measurement, Parameter, RunRecord
+
+    def finite(v):
+        return v if v is None or (v == v and abs(v) != float("inf")) else None
+
+    return RunRecord(
+        run_id=result.run_ids[slot.slot], serial=slot.serial or slot.expected_serial, station=info.station,
+        bay=info.bay, slot=slot.slot + 1, operator=info.operator, recipe_name=plan.recipe_name,
+        recipe_version=plan.recipe_version, recipe_sha256=plan.recipe_sha256,
+        software_version=info.software_version or __version__, fixture_id=info.fixture_id,
+        started_at=_utc(report.started), ended_at=_utc(report.ended), outcome=str(slot.outcome),
+        failure_code=(slot.failure_code or None) and slot.failure_code[:64], failure_message=slot.failure_message,
+        mcap_path=str(result.mcap_path), mcap_sha256=result.mcap_sha256, mcap_size=result.mcap_size,
+        measurements=[Measurement(name=m.name, value=finite(m.value), unit=m.unit[:32], low=m.low, high=m.high,
+                                  outcome=m.outcome) for m in slot.measurements],
+        parameters=[Parameter(name=p.name, source=p.source, value=p.value, sigma=finite(p.sigma), unit=p.unit[:32])
+                    for p in slot.parameters if finite(p.value) is not None])
