@@ -288,14 +288,14 @@ def _health(rec: UnitRecording, st: _Stream, static: dict, jd: _Judge) -> None:
     if caps:
         na = np.median([calib.noise_density(c.accel, c.t) for c in caps], axis=0)
         ng = np.median([calib.noise_density(c.gyro, c.t) for c in caps], axis=0)
-        jd("noise.accel", float(na.max() * 1e6), "ug/rtHz")
-        jd("noise.gyro", float(ng.max()), "deg/s/rtHz")
+        jd("noise.accel", float(na.max() * 1e6), "ug/sqrtHz")
+        jd("noise.gyro", float(ng.max()), "deg/s/sqrtHz")
     link = rec.link or {}
-    frames, errs = int(link.get("frames", 0)), int(link.get("crc_errors", 0))
-    jd("link.frame_error_rate", errs / (frames + errs) if frames + errs else float("nan"), "")
-    expected = int(link.get("expected", 0))
+    frames, errs = int(link.get("frames") or 0), int(link.get("crc_errors") or 0)
+    jd("link.frame_error_rate", errs / (frames + errs) if frames + errs else float("nan"), "1")
+    expected = int(link.get("expected") or 0)
     if expected:
-        jd("link.sample_loss", int(link.get("gaps", 0)) / expected, "")
+        jd("link.sample_loss", int(link.get("gaps") or 0) / expected, "1")
     jd("temperature", float("nan") if st.temp_open else float(st.temp_c.mean()), "degC")
     if rec.stored_cal is not None:
         same = all(k in rec.stored_cal and np.array_equal(np.float32(rec.stored_cal[k]), np.float32(v))

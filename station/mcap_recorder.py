@@ -246,7 +246,7 @@ class McapRecorder:
         keys = list(d.data_keys)
         times = np.asarray(p.time, dtype=float)
         n = len(times)
-        ns = (self._t0_ns + np.round(times * 1e9)).astype(np.int64).tolist()
+        ns = (self._t0_ns + np.round(times * 1e9).astype(np.int64)).tolist()  # int addition: float64 loses ns
         cols = _numeric_columns(p, d, n) if how is not None and np.all(np.isfinite(times)) else None
         add = self._w.add_message
         if how == "block":

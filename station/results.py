@@ -51,5 +51,16 @@ def judge(name: str, value: float | None, unit: str, low: float | None, high: fl
                        Outcome.PASS if ok else Outcome.FAIL)
 
 
+# When several measurements fail, the reason reported is the most fundamental: a broken sensor or link
+# explains bad parameters, and bad parameters explain failed verification, not the other way round.
+FAILURE_PRIORITY = ("temperature", "link.", "noise.", "tilt.stability", "gyro.", "accel.", "agree.", "verify.",
+                    "readback.")
+
+
 def first_failure(measurements: list[Measurement]) -> Measurement | None:
-    return next((m for m in measurements if m.outcome != Outcome.PASS), None)
+    failed = [m for m in measurements if m.outcome != Outcome.PASS]
+
+    def rank(m: Measurement) -> int:
+        return next((i for i, p in enumerate(FAILURE_PRIORITY) if m.name.startswith(p)), len(FAILURE_PRIORITY))
+
+    return min(failed, key=rank) if failed else None

@@ -84,12 +84,14 @@ def _name(enum, value: int) -> str:
 class UnitDriver:
     def __init__(self, port: str, *, timeout_s: float = 0.3, retries: int = 2, time_scale: float = 1.0,
                  link_timeout_s: float = 1.0, boot_timeout_s: float = 2.0, buffer_s: float = 600.0,
-                 baudrate: int = 921600, on_link_change: Callable[[bool, str], None] | None = None) -> None:
+                 baudrate: int = 921600, on_link_change: Callable[[bool, str], None] | None = None,
+                 min_wall_s: float = MIN_WALL_S, link_min_wall_s: float = LINK_MIN_WALL_S) -> None:
         if time_scale <= 0:
             raise ValueError("time_scale must be > 0")
         self.port, self.retries, self.time_scale, self.baudrate = port, retries, time_scale, baudrate
         self.timeout_s, self.link_timeout_s, self.boot_timeout_s = timeout_s, link_timeout_s, boot_timeout_s
         self.on_link_change = on_link_change
+        self.min_wall_s, self.link_min_wall_s = min_wall_s, link_min_wall_s
         self.samples = StreamBuffer(buffer_s)
         self.link_lost = asyncio.Event()  # set while the link is down
         self.link_reason = "not open"
@@ -282,7 +284,7 @@ class UnitDriver:
 
     # ---- internals ---------------------------------------------------------------------------------------
     def _wall(self, unit_s: float) -> float:
-        return max(MIN_WALL_S, unit_s / self.time_scale)
+        return max(self.min_wall_s, unit_s / self.time_scale)
 
     def _result_now(self) -> CalResultEvent | None:
         return None if self._results.empty() else self._results.get_nowait()
@@ -349,7 +351,7 @@ class UnitDriver:
                 self._deliver(self._parser.feed(data), now)
             elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
                 self._unstick(now)
-            silent = max(LINK_MIN_WALL_S, self.link_timeout_s / self.time_scale)
+            silent = max(self.link_min_wall_s, self.link_timeout_s / self.time_scale)
             if self.streaming and self._link_ok and now - self._last_frame > silent:
                 self._set_link(False, "stream silent")
             await asyncio.sleep(0 if data else POLL_S)

@@ -42,7 +42,10 @@ class Interrupter:
             raise self.reason
 
     async def guard(self, awaitable: Awaitable[T]) -> T:
-        self.check()
+        if self.reason is not None:
+            if asyncio.iscoroutine(awaitable):
+                awaitable.close()  # never started: say so, rather than leave it un-awaited
+            raise self.reason
         task = asyncio.ensure_future(awaitable)
         waiter = asyncio.ensure_future(self._event.wait())
         try:

@@ -38,7 +38,11 @@ class UnitSteps:
         for slot, res in zip(slots, results, strict=True):
             if isinstance(res, BaseException) and not isinstance(res, asyncio.CancelledError):
                 code = "NO_RESPONSE" if "Timeout" in type(res).__name__ else "UNIT_ERROR"
-                slot.fail(Outcome.ERROR, code, f"slot {slot.slot + 1}: {type(res).__name__}: {res}")
+                st = slot.driver.link_stats() if slot.opened else {}
+                if st.get("frames") and (st.get("crc_errors") or st.get("retries")):
+                    code = "LINK_ERRORS"  # it answers, but the line garbles and loses frames
+                    res = f"{res} ({st.get('crc_errors', 0)} bad frames, {st.get('retries', 0)} retries)"
+                slot.fail(Outcome.ERROR, code, f"slot {slot.slot + 1}: {res}")
                 log.warning("unit %s: %s", slot.name, res)
 
     # ---- prepare -------------------------------------------------------------------------------------
@@ -157,7 +161,7 @@ class UnitSteps:
 
     def recording(self, slot: UnitSlot) -> analysis.UnitRecording:
         return analysis.UnitRecording(slot.name, slot.samples(), list(slot.windows), slot.unit_cal or {},
-                                      slot.stored_cal, slot.previous_cal, slot.driver.link_stats())
+                                      slot.stored_cal, slot.previous_cal, link_summary(slot.driver))
 
     async def save(self) -> None:
         await self._each(self._judge)
@@ -205,7 +209,7 @@ class UnitSteps:
                     await drv.set_cal(slot.previous_cal)
                     await drv.save()
                 await drv.reboot()  # RAM from NVM: the previous calibration is active again
-            self._emit(slot, "link", [drv.link_stats()])
+            self._emit(slot, "link", [link_summary(drv)])
         except Exception as exc:
             log.warning("cleanup of unit %s failed: %s", slot.name, exc)
             slot.notes.append(f"cleanup failed: {exc}")
@@ -238,6 +242,13 @@ class UnitSteps:
         self.e.bus.emit(docs.EventPage("gimbal", [self.e.now()], {
             "outer": [o.position], "inner": [i.position], "outer_target": [o.commanded],
             "inner_target": [i.commanded], "outer_status": [o.status_word], "inner_status": [i.status_word]}))
+
+
+def link_summary(drv) -> dict:
+    """The link's health in the recording's terms (mcap_recorder.LINK_KEYS)."""
+    st = drv.link_stats()
+    return {"frames": st["frames"], "crc_errors": st["crc_errors"], "gaps": st["sample_gaps"],
+            "expected": st["records"] + st["sample_gaps"]}
 
 
 def _values(cal) -> dict:

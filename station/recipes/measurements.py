@@ -43,6 +43,10 @@ REQUIRED_MEASUREMENTS: Mapping[str, Measurement] = {
     "verify.*.err": Measurement("deg", "integrated calibrated rate − the turn's angle", "verify_turn"),
     "noise.accel": Measurement("ug/sqrtHz", "accelerometer noise density, worst axis", "always"),
     "noise.gyro": Measurement("deg/s/sqrtHz", "gyro noise density, worst axis", "always"),
+    "verify.*.vector_err": Measurement("mg", "calibrated accel − the pose's gravity vector, magnitude", "verify_pose"),
+    "tilt.stability": Measurement("deg", "rotation between the gravity directions of the two six-face passes",
+                                  "calibration"),
+    "link.sample_loss": Measurement("1", "samples missing from the stream / samples expected", "always"),
     "link.frame_error_rate": Measurement(
         "1", "bad frames / frames received over the run (0.001 = 0.1 %)", "always"
     ),

@@ -35,7 +35,7 @@ from station.mcap_recorder import (
 )
 
 LIMITS = {"gyro.bias.x": Limit(-10, 10, "deg/s"), "gyro.bias.y": Limit(-10, 10, "deg/s"),
-          "tilt.stability": Limit(None, 0.5, "deg"), "noise.accel": Limit(None, 600, "ug/rtHz")}
+          "tilt.stability": Limit(None, 0.5, "deg"), "noise.accel": Limit(None, 600, "ug/sqrtHz")}
 
 
 def run_documents(recs, limits=LIMITS):

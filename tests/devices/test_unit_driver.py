@@ -36,6 +36,9 @@ async def bay_and_driver(speed: float = SPEED, **kw) -> AsyncIterator[tuple[SimB
     settings = {k: kw.pop(k) for k in ("defects", "transport") if k in kw}
     async with SimBay(BaySettings(units=kw.pop("units", 1), speed=speed, **settings)) as bay:
         kw.setdefault("time_scale", SCALE)
+        # the fine-grained timing tests below want the driver's short floors, not the station's patient ones
+        kw.setdefault("min_wall_s", 0.02)
+        kw.setdefault("link_min_wall_s", 0.02)
         async with UnitDriver(bay.units[kw.pop("slot", 0)].port.path, **kw) as drv:
             yield bay, drv
 

@@ -1,0 +1,51 @@
+"""Helpers: run the standard recipe on an in-process simulated bay over real ptys and Modbus TCP."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+from fixtures.bay import BaySettings, SimBay
+from station.engine.runner import StationInfo
+from station.recipes.compiler import compile_recipe
+from station.runs import BayEndpoints, run_plate
+
+ROOT = Path(__file__).resolve().parents[2]
+STANDARD = ROOT / "recipes" / "nt-ars-standard.toml"
+
+
+def at_step(index: int, action):
+    """An observer that calls `action()` (sync or async) when step `index` begins."""
+
+    def start(bus) -> asyncio.Task:
+        sub = bus.subscribe(f"at-step-{index}", maxsize=10000)
+
+        async def watch():
+            async for doc in sub:
+                if doc.kind == "event_page" and doc.descriptor == "steps" and \
+                        doc.data["phase"][0] == "begin" and doc.data["index"][0] == index:
+                    res = action()
+                    if asyncio.iscoroutine(res):
+                        await res
+
+        return asyncio.create_task(watch())
+
+    return start
+
+
+async def run_sim_plate(tmp_path: Path, units: int, speed: float, seed: int = 1, defects=None, writer=None,
+                        observers=None, before=None, recipe: Path = STANDARD):
+    """Returns (PlateResult, bay); the bay is stopped when this returns, but its objects stay readable.
+    `before(bay)` runs once the bay is up, before the run starts (e.g. to seed a unit's NVM)."""
+    plan, _ = compile_recipe(recipe)
+    settings = BaySettings(units=units, speed=speed, seed=seed, defects=defects or {}, modbus_port=0)
+    async with SimBay(settings) as bay:
+        if before is not None:
+            before(bay)
+        ep = bay.endpoints()
+        endpoints = BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", [u["port"] for u in ep["units"]],
+                                 [u["serial"] for u in ep["units"]])
+        obs = [o(bay) if callable(o) and getattr(o, "wants_bay", False) else o for o in observers or []]
+        result = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, writer,
+                                 time_scale=speed, observers=obs)
+        return result, bay

@@ -1,0 +1,136 @@
+"""End to end: the station calibrates simulated plates over real ptys and a real Modbus TCP socket."""
+
+import numpy as np
+import pytest
+
+from db.store import RecordStore
+from fixtures.unit.calset import CalSet
+from station.analyze_cmd import analyze_command
+from station.mcap_reader import read_run
+from station.results import Outcome
+from tests.station.plate import at_step, run_sim_plate
+
+
+def outcomes(result):
+    return [(s.outcome, s.failure_code) for s in result.report.slots]
+
+
+def seed_previous(bay):
+    """Give every unit a distinctive stored calibration, so 'keeps its previous calibration' means something."""
+    for i, unit in enumerate(bay.units):
+        cal = unit.nvm.cal.copy()
+        cal.gyro_bias = np.array([0.123 + i, -0.456])
+        cal.accel_scale = np.array([1.01, 0.99, 1.002])
+        unit.nvm.cal = cal
+        unit.firmware.ram = cal.copy()
+
+
+def same_cal(a: CalSet, b: CalSet) -> bool:
+    return a.same_as(b)
+
+
+async def test_plate_of_eight_good_units_all_pass(tmp_path):
+    store = RecordStore(f"sqlite:///{tmp_path}/records.sqlite")
+    result, bay = await run_sim_plate(tmp_path, units=8, speed=10, seed=3, writer=store)
+    assert outcomes(result) == [(Outcome.PASS, None)] * 8, [s.failure_message for s in result.report.slots]
+    assert result.report.exit_status == "success"
+    # the stored calibration is what was computed, and close to the truth
+    for slot, unit in zip(result.report.slots, bay.units, strict=True):
+        truth = bay.truth(unit.serial)
+        stored = unit.nvm.cal
+        np.testing.assert_allclose(stored.gyro_bias, truth["gyro_bias"], atol=0.05)
+        np.testing.assert_allclose(stored.accel_bias, truth["accel_bias"], atol=1.5e-3)
+        names = {m.name for m in slot.measurements}
+        assert {"readback.match", "verify.level.roll_err", "agree.gyro.bias.x", "noise.accel"} <= names
+        assert all(m.outcome == "PASS" for m in slot.measurements)
+    # every attempt is stored, once
+    assert len(result.stored) == 8 and len({s.run_id for s in result.stored}) == 8
+    assert store.verify().ok if hasattr(store.verify(), "ok") else store.verify()
+    store.close()
+    # the recording reads back completely, every channel has a schema, and analysis reproduces the run
+    run = read_run(result.mcap_path)
+    assert not run.truncated and run.start and run.stop
+    assert analyze_command(str(result.mcap_path), json_out=True) == 0
+
+
+@pytest.mark.parametrize(("defect", "codes"), [
+    ("gyro-bias", {"gyro.bias.x", "gyro.bias.y"}),
+    ("dead-axis", {"CAL_AMBIGUOUS"}),
+    ("stuck-axis", {"CAL_AMBIGUOUS"}),
+    ("noisy", {"noise.accel", "noise.gyro"}),
+    ("gyro-scale", {"gyro.scale.x"}),
+    ("loose-mount", {"tilt.stability"}),
+    ("flaky-link", {"link.frame_error_rate", "link.sample_loss", "LINK_ERRORS"}),
+    ("silent", {"NO_RESPONSE"}),
+    ("temp-open", {"CAL_SENSOR_FAULT"}),
+])
+async def test_each_defect_fails_with_its_code_and_the_good_unit_passes(tmp_path, defect, codes):
+    result, _ = await run_sim_plate(tmp_path, units=2, speed=20, seed=5, defects={"1": defect})
+    (bad, bad_code), (good, good_code) = outcomes(result)
+    assert bad in (Outcome.FAIL, Outcome.ERROR)
+    assert bad_code in codes, result.report.slots[0].failure_message
+    assert (good, good_code) == (Outcome.PASS, None), result.report.slots[1].failure_message
+
+
+async def test_estop_mid_run_aborts_with_the_gimbal_stopped_and_calibrations_kept(tmp_path):
+    captured = {}
+
+    def press(bay):
+        def go():
+            bay.gimbal.estop()  # the button on the fixture, not a command from the station
+            captured["pressed"] = bay.clock.now()
+        return at_step(20, go)
+    press.wants_bay = True
+
+    def before(bay):
+        seed_previous(bay)
+        captured["previous"] = [u.nvm.cal.copy() for u in bay.units]
+
+    result, bay = await run_sim_plate(tmp_path, units=3, speed=20, observers=[press], before=before)
+    assert outcomes(result) == [(Outcome.ABORTED, "ESTOP")] * 3
+    for axis in (bay.gimbal.outer, bay.gimbal.inner):
+        assert axis.state()[1] == 0.0  # not moving
+    for unit, prev in zip(bay.units, captured["previous"], strict=True):
+        assert same_cal(unit.nvm.cal, prev)  # nothing was saved
+        assert same_cal(unit.firmware.ram, prev)  # and the previous calibration is active again
+
+
+async def test_a_unit_whose_link_drops_ends_error_while_the_others_finish(tmp_path):
+    def unplug(bay):
+        return at_step(20, lambda: bay.units[0].close())
+    unplug.wants_bay = True
+
+    result, _ = await run_sim_plate(tmp_path, units=3, speed=20, observers=[unplug])
+    got = outcomes(result)
+    assert got[0] == (Outcome.ERROR, "LINK_LOST"), result.report.slots[0].failure_message
+    assert got[1:] == [(Outcome.PASS, None)] * 2
+
+
+async def test_operator_abort_restores_previous_calibration(tmp_path):
+    holder = {}
+
+    def abort_obs(bay):
+        return at_step(30, lambda: holder["engine"].abort("operator pressed abort"))
+    abort_obs.wants_bay = True
+
+    def before(bay):
+        seed_previous(bay)
+        holder["previous"] = [u.nvm.cal.copy() for u in bay.units]
+
+    import station.runs as runs
+
+    orig = runs.Engine
+
+    class Spy(orig):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            holder["engine"] = self
+
+    runs.Engine = Spy
+    try:
+        result, bay = await run_sim_plate(tmp_path, units=2, speed=20, observers=[abort_obs], before=before)
+    finally:
+        runs.Engine = orig
+    assert outcomes(result) == [(Outcome.ABORTED, "ABORTED")] * 2
+    for unit, prev in zip(bay.units, holder["previous"], strict=True):
+        assert same_cal(unit.firmware.ram, prev) and same_cal(unit.nvm.cal, prev)
