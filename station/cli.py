@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-dir", default=None, help="where runs and records go (default $STATION_DATA_DIR or ./var)")
     p.add_argument("--db", default=None, help="records store URL (default $STATION_DB, else SQLite in the data dir)")
+    p.add_argument("--central", default=os.environ.get("STATION_CENTRAL_DB"), metavar="URL",
+                   help="the line's central PostgreSQL: records are written locally first, then forwarded "
+                        "(default $STATION_CENTRAL_DB)")
 
 
 def _lazy(module: str, name: str):

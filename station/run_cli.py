@@ -21,9 +21,11 @@ async def run_command(args, plan) -> int:
 
     writer = None
     if not args.no_records:
+        from db.forward import ForwardingStore
         from db.store import RecordStore
 
-        writer = RecordStore(db_url(args))
+        # local first, always; the central store gets it when it can (store-and-forward)
+        writer = ForwardingStore(db_url(args), args.central) if args.central else RecordStore(db_url(args))
     sim = None
     try:
         if args.sim is not None:
@@ -44,7 +46,10 @@ async def run_command(args, plan) -> int:
         if sim is not None:
             await sim.stop()
         if writer is not None:
-            writer.close()
+            if args.central:
+                writer.close(flush_timeout=5.0)  # give the forwarder a moment; what is left waits for next time
+            else:
+                writer.close()
     summary = summarize(result, wall)
     if args.json:
         print(json.dumps(summary, indent=1, default=str))

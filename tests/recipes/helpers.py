@@ -26,6 +26,7 @@ rate_hz = 100
 "noise.accel" = { high = 600.0, unit = "ug/sqrtHz" }
 "noise.gyro" = { high = 0.03, unit = "deg/s/sqrtHz" }
 "link.frame_error_rate" = { high = 0.001, unit = "1" }
+"link.sample_loss" = { high = 0.001, unit = "1" }
 "temperature" = { low = 0.0, high = 60.0, unit = "degC" }
 "verify.*.err" = { low = -0.5, high = 0.5, unit = "deg" }
 """

@@ -1,0 +1,144 @@
+"""Station benchmark: calibration accuracy against the simulator's truth over many units and seeds, and the
+standard recipe's cycle time with its breakdown.
+
+    .venv/bin/python -m benchmarks.bench_station accuracy --plates 13 --speed 10     # 104 units
+    .venv/bin/python -m benchmarks.bench_station cycle --speed 2                      # one plate of 8
+
+Noise floors: the error a perfect estimator would still make from the sensor noise alone, for N = 1000
+samples at 500 Hz (bandwidth 250 Hz) per capture."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from station.recipes.predict import predict
+from tests.station.plate import STANDARD, run_sim_plate
+
+ACCEL_SIGMA = 300e-6 * math.sqrt(250)  # g per sample
+GYRO_SIGMA = 0.01 * math.sqrt(250)  # deg/s per sample
+N = 1000
+FLOORS = {
+    "accel_bias_mg": 1e3 * ACCEL_SIGMA / math.sqrt(N) / math.sqrt(2),  # mean of two faces' means
+    "accel_scale_ppm": 1e6 * ACCEL_SIGMA / math.sqrt(N) / math.sqrt(2),
+    "residual_tilt_deg": math.degrees(ACCEL_SIGMA / math.sqrt(N)),  # one face mean's direction
+    "gyro_bias_dps": GYRO_SIGMA / math.sqrt(N),
+    "gyro_scale_ppm": 1e6 * (0.01 * math.sqrt(6) + GYRO_SIGMA / math.sqrt(N) * 6) / 360,  # ~6 s turn
+    "level_roll_pitch_deg": math.degrees(ACCEL_SIGMA / math.sqrt(N)),
+}
+
+
+def unit_errors(unit, truth: dict, slot) -> dict:
+    cal = unit.nvm.cal
+    k_est = cal.accel_matrix @ np.diag(1 / cal.accel_scale)
+    k_true = np.array(truth["ideal_accel_matrix"])
+    col_scale = np.linalg.norm(k_est, axis=0) / np.linalg.norm(k_true, axis=0)  # per raw axis
+    rot = Rotation.from_matrix(_polar(k_est @ np.linalg.inv(k_true)))
+    level = [m.value for m in slot.measurements if m.name in ("verify.level.roll_err", "verify.level.pitch_err")]
+    norms = [m.value for m in slot.measurements if m.name.endswith(".norm_err")]
+    return {
+        "accel_bias_mg": np.abs(1e3 * (cal.accel_bias - truth["accel_bias"])).tolist(),
+        "accel_scale_ppm": np.abs(1e6 * (col_scale - 1)).tolist(),
+        "residual_tilt_deg": [float(np.degrees(rot.magnitude()))],
+        "gyro_bias_dps": np.abs(cal.gyro_bias - truth["gyro_bias"]).tolist(),
+        "gyro_scale_ppm": np.abs(1e6 * (cal.gyro_scale / truth["gyro_effective_scale"] - 1)).tolist(),
+        "level_roll_pitch_deg": [abs(v) for v in level],
+        "max_norm_err_mg": [max(abs(v) for v in norms)] if norms else [],
+        "agree_max_z": [max(abs(m.value) for m in slot.measurements if m.name.startswith("agree."))],
+    }
+
+
+def _polar(m: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(m)
+    return u @ vt
+
+
+async def accuracy(plates: int, speed: float) -> dict:
+    errs: dict[str, list[float]] = {}
+    outcomes: list[str] = []
+    for seed in range(1, plates + 1):
+        with tempfile.TemporaryDirectory() as tmp:
+            result, bay = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=100 + seed)
+        for slot, unit in zip(result.report.slots, bay.units, strict=True):
+            outcomes.append(str(slot.outcome))
+            if slot.outcome != "PASS":
+                continue
+            for k, v in unit_errors(unit, bay.truth(unit.serial), slot).items():
+                errs.setdefault(k, []).extend(v)
+    table = {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(np.max(v)),
+                 "noise_floor": FLOORS.get(k)} for k, v in errs.items()}
+    return {"units": len(outcomes), "passed": outcomes.count("PASS"), "errors": table}
+
+
+async def cycle(speed: float) -> dict:
+    times: list[tuple[int, str, str, float]] = []
+
+    def recorder(bus):
+        sub = bus.subscribe("bench", maxsize=0)
+
+        async def go():
+            async for d in sub:
+                if d.kind == "event_page" and d.descriptor == "steps":
+                    times.append((d.data["index"][0], d.data["kind"][0], d.data["phase"][0], d.time[0]))
+        return asyncio.create_task(go())
+
+    wall = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        result, _ = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=7, observers=[recorder])
+    wall = time.monotonic() - wall
+    begins = {i: t for i, _, p, t in times if p == "begin"}
+    kinds = {i: k for i, k, _, _ in times}
+    buckets = {"captures": 0.0, "motion": 0.0, "settling": 0.0, "other": 0.0}
+    other: dict[str, float] = {}
+    for i, _, p, t in times:
+        if p != "end":
+            continue
+        d = t - begins[i]
+        k = kinds[i]
+        if k in ("Calibrate", "VerifyPose"):
+            capture = 2.0
+            buckets["captures"] += min(d, capture)
+            buckets["other"] += max(0.0, d - capture)  # command and result round trips beyond the capture
+            other[k] = other.get(k, 0.0) + max(0.0, d - capture)
+        elif k in ("Move", "Turn"):
+            buckets["motion"] += d
+        elif k == "Settle":
+            buckets["settling"] += d
+        else:
+            buckets["other"] += d
+            other[k] = other.get(k, 0.0) + d
+    total = result.report.sim_seconds
+    other["before first step"] = min(begins.values())
+    other["after last step"] = total - max(t for *_, t in times)
+    buckets["other"] += total - sum(buckets.values())  # prepare, cleanup, gaps between steps
+    from station.recipes.compiler import compile_recipe
+
+    pred = predict(compile_recipe(STANDARD)[0])
+    return {"speed": speed, "units": 8, "outcomes": [str(s.outcome) for s in result.report.slots],
+            "cycle_s": round(total, 2), "wall_s": round(wall, 2),
+            "breakdown_s": {k: round(v, 2) for k, v in buckets.items()},
+            "other_share": round(buckets["other"] / total, 4), "other_s": {k: round(v, 2) for k, v in other.items()},
+            "failures": [s.failure_message for s in result.report.slots if s.failure_message],
+            "predicted_s": round(pred.total, 2), "lower_bound_s": round(pred.lower_bound, 2)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("what", choices=("accuracy", "cycle"))
+    p.add_argument("--plates", type=int, default=13)
+    p.add_argument("--speed", type=float, default=10)
+    a = p.parse_args()
+    out = asyncio.run(accuracy(a.plates, a.speed) if a.what == "accuracy" else cycle(a.speed))
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

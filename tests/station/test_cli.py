@@ -1,0 +1,70 @@
+"""The `station` command as a user runs it: a subprocess, its exit code and its JSON."""
+
+import asyncio
+import json
+import sys
+from pathlib import Path
+
+from fixtures.bay import BaySettings, SimBay
+from tests.station.plate import STANDARD
+
+STATION = str(Path(sys.executable).with_name("station"))
+
+
+async def station(*args: str, timeout: float = 240) -> tuple[int, str, str]:
+    proc = await asyncio.create_subprocess_exec(STATION, *args, stdout=asyncio.subprocess.PIPE,
+                                                stderr=asyncio.subprocess.PIPE)
+    try:
+        out, err = await asyncio.wait_for(proc.communicate(), timeout)
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+        raise
+    return proc.returncode, out.decode(), err.decode()
+
+
+async def test_run_sim_json_passes_and_a_defect_fails(tmp_path):
+    rc, out, err = await station("run", "--recipe", str(STANDARD), "--sim", "2", "--speed", "20", "--seed", "4",
+                                 "--defect", "2=gyro-scale", "--json", "--data-dir", str(tmp_path))
+    assert rc == 1, err
+    res = json.loads(out)
+    (good, bad) = res["units"]
+    assert good["outcome"] == "PASS" and bad["outcome"] == "FAIL" and bad["failure_code"] == "gyro.scale.x"
+    assert Path(res["mcap"]).exists() and res["cycle_time_s"] > 60
+    assert len(res["stored"]) == 2
+    rc, out, _ = await station("records", "--data-dir", str(tmp_path), "show", good["serial"], "--json")
+    assert rc == 0 and good["serial"] in out
+    rc, out, _ = await station("records", "--data-dir", str(tmp_path), "verify")
+    assert rc == 0
+    rc, out, _ = await station("analyze", res["mcap"], "--json")
+    assert rc == 0, out
+
+
+async def test_recipe_check_and_a_broken_recipe(tmp_path):
+    rc, out, _ = await station("recipe", "check", str(STANDARD))
+    assert rc == 0 and "lower bound" in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text(STANDARD.read_text().replace('turn_velocity = 120.0', 'turn_velocity = 400.0'))
+    rc, out, err = await station("run", "--recipe", str(bad), "--sim", "1")
+    assert rc == 2 and "bad.toml" in err and "turn_velocity" in err
+
+
+async def test_bad_arguments_are_refused_clearly(tmp_path):
+    rc, _, err = await station("run", "--recipe", str(STANDARD), "--sim", "1", "--defect", "1=exploding")
+    assert rc == 2 and "exploding" in err
+    rc, _, err = await station("run", "--recipe", str(STANDARD), "--sim", "9")
+    assert rc == 2 and "1 to 8" in err
+
+
+async def test_unit_bench_commands_on_a_simulated_unit():
+    async with SimBay(BaySettings(units=1, speed=5)) as bay:
+        port = bay.units[0].port.path
+        rc, out, err = await station("unit", "info", "--port", port, "--speed", "5", timeout=60)
+        assert rc == 0, err
+        assert json.loads(out)["serial"] == bay.units[0].serial
+        rc, out, _ = await station("unit", "stream", "--port", port, "--speed", "5", "--seconds", "2", "--json")
+        assert rc == 0 and json.loads(out[out.index("{"):])["samples"] > 50
+        rc, out, _ = await station("unit", "cal-get", "--port", port, "--speed", "5")
+        assert rc == 0 and "gyro_bias" in out
+        rc, out, _ = await station("unit", "info", "--port", "/dev/nonexistent-tty")
+        assert rc == 1
