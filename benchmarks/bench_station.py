@@ -64,18 +64,20 @@ def _polar(m: np.ndarray) -> np.ndarray:
 async def accuracy(plates: int, speed: float) -> dict:
     errs: dict[str, list[float]] = {}
     outcomes: list[str] = []
+    failures: list[str] = []
     for seed in range(1, plates + 1):
         with tempfile.TemporaryDirectory() as tmp:
             result, bay = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=100 + seed)
         for slot, unit in zip(result.report.slots, bay.units, strict=True):
             outcomes.append(str(slot.outcome))
             if slot.outcome != "PASS":
+                failures.append(f"seed {100 + seed} {slot.name}: {slot.failure_code}: {slot.failure_message}")
                 continue
             for k, v in unit_errors(unit, bay.truth(unit.serial), slot).items():
                 errs.setdefault(k, []).extend(v)
     table = {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(np.max(v)),
                  "noise_floor": FLOORS.get(k)} for k, v in errs.items()}
-    return {"units": len(outcomes), "passed": outcomes.count("PASS"), "errors": table}
+    return {"units": len(outcomes), "passed": outcomes.count("PASS"), "failures": failures, "errors": table}
 
 
 async def cycle(speed: float) -> dict:

@@ -270,8 +270,10 @@ class UnitDriver:
             else:
                 self._give_up(Cmd.CALIBRATE)
         wait = CAPTURE_S + 1.0 if result_timeout_s is None else result_timeout_s
+        # the event is worth waiting for (it names the capture's samples; STATUS cannot): on a busy machine a
+        # fast simulation delivers it late, so allow the link's patience on top of the capture's own time
         with contextlib.suppress(TimeoutError):
-            return await asyncio.wait_for(self._results.get(), self._wall(wait))
+            return await asyncio.wait_for(self._results.get(), self._wall(wait) + self.link_min_wall_s)
         log.warning("%s: no CAL_RESULT event; asking STATUS", self.port)
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self._wall(CAPTURE_S + 1.0)
