@@ -22,10 +22,19 @@ async def run_command(args, plan) -> int:
     writer = None
     if not args.no_records:
         from db.forward import ForwardingStore
+        from db.policy import Policy
         from db.store import RecordStore
 
+        policy = Policy(max_attempts={plan.recipe_name: plan.max_attempts})  # the recipe's retest policy
         # local first, always; the central store gets it when it can (store-and-forward)
-        writer = ForwardingStore(db_url(args), args.central) if args.central else RecordStore(db_url(args))
+        writer = (ForwardingStore(db_url(args), args.central, policy=policy) if args.central
+                  else RecordStore(db_url(args), policy=policy))
+        refused = _refused_serials(writer, list(args.serial), plan.recipe_name)
+        if refused:
+            writer.close()
+            for line in refused:
+                print(f"station: {line}", file=sys.stderr)
+            return EXIT_USAGE
     sim = None
     try:
         if args.sim is not None:
@@ -57,6 +66,18 @@ async def run_command(args, plan) -> int:
         print_summary(summary)
     passed = all(u["outcome"] == Outcome.PASS for u in summary["units"])
     return EXIT_OK if passed and summary["units"] else EXIT_NOT_PASSED
+
+
+def _refused_serials(writer, serials: list[str], recipe: str) -> list[str]:
+    """Scanned serials that are malformed or have used up their attempts: refused before anything moves."""
+    store = getattr(writer, "local", writer)
+    out = []
+    for serial in serials:
+        try:
+            store.check_can_test(serial, recipe)
+        except Exception as exc:  # SerialNumberError, RetestLimitError: both say what and why
+            out.append(str(exc))
+    return out
 
 
 async def _start_sim(args):

@@ -51,7 +51,7 @@ POLL_S = 0.002  # wall-clock read poll period
 READ_BUDGET = 1 << 18  # bytes taken per wake-up at most
 LINK_MIN_WALL_S = 2.0  # a stream silent this long in wall time is a lost link, however fast the simulation
 STALL_S = 0.03  # wall-clock idle time after which a buffered partial frame is taken for junk
-MIN_WALL_S = 0.25  # no wait shorter than this in wall time: a busy event loop answers late, whatever the speed
+MIN_WALL_S = 0.5  # no wait shorter than this in wall time: a busy event loop answers late, whatever the speed
 _TAIL = MAX_PAYLOAD + OVERHEAD  # the parser never holds more than one frame's bytes
 _REPLY = {Cmd.IDENTIFY: Resp.IDENTITY, Cmd.STATUS: Resp.STATUS, Cmd.GET_CAL: Resp.CAL_DATA}
 

@@ -49,6 +49,12 @@ async def test_recipe_check_and_a_broken_recipe(tmp_path):
     assert rc == 2 and "bad.toml" in err and "turn_velocity" in err
 
 
+async def test_a_malformed_scanned_serial_is_refused_before_anything_moves(tmp_path):
+    rc, _, err = await station("run", "--recipe", str(STANDARD), "--sim", "1", "--serial", "bad serial!",
+                               "--data-dir", str(tmp_path))
+    assert rc == 2 and "bad serial!" in err and "pattern" in err
+
+
 async def test_bad_arguments_are_refused_clearly(tmp_path):
     rc, _, err = await station("run", "--recipe", str(STANDARD), "--sim", "1", "--defect", "1=exploding")
     assert rc == 2 and "exploding" in err
