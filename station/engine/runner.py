@@ -136,6 +136,7 @@ class Engine:
         self.sm.fire("start")
         exit_status, reason = "success", "completed"
         tasks: list[asyncio.Task] = []
+        self.units.start_analysis_worker()
         try:
             await self.interrupter.guard(self.units.prepare())
             tasks = [asyncio.create_task(stream_pump(self), name="stream-pump"),
@@ -255,6 +256,7 @@ class Engine:
         except Exception as exc:
             log.warning("cleanup: could not stop and park the gimbal: %s", exc)
         await self.units.cleanup()
+        self.units.stop_analysis_worker()
 
     # ---- documents -----------------------------------------------------------------------------------
     def _state_changed(self, old: RunState, new: RunState, event: str) -> None:

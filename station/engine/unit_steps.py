@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
@@ -25,7 +28,18 @@ CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for
 class UnitSteps:
     def __init__(self, engine) -> None:
         self.e = engine
-        self._analysis_lock = asyncio.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+
+    def start_analysis_worker(self) -> None:
+        """A separate process for the analysis: in a thread it would fight the event loop for the GIL. Started
+        (spawned, never forked: the station has threads) at the run's start, so it is warm at SAVE."""
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        self._pool.submit(_warm_up)
+
+    def stop_analysis_worker(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
 
     @property
     def active(self) -> list[UnitSlot]:
@@ -147,8 +161,16 @@ class UnitSteps:
         rec = self.recording(slot)
         # seconds of numpy work: off the event loop, so streams, monitors and the other units go on
         t0 = time.monotonic()
-        async with self._analysis_lock:  # one at a time: several threads of numpy would starve the loop
-            result = await asyncio.to_thread(analysis.analyze_unit, rec, self.e.plan.limits, self.e.plan.settings)
+        args = (rec, self.e.plan.limits, self.e.plan.settings)
+        result = None
+        if self._pool is not None:
+            try:
+                result = await asyncio.get_running_loop().run_in_executor(self._pool, analysis.analyze_unit, *args)
+            except BrokenProcessPool as exc:  # e.g. a caller's script without a __main__ guard: use a thread
+                log.warning("analysis worker unusable (%s); analysing in a thread", exc)
+                self._pool = None
+        if result is None:
+            result = await asyncio.to_thread(analysis.analyze_unit, *args)
         log.info("unit %s analysed in %.2f s", slot.name, time.monotonic() - t0)
         slot.parameters, slot.notes = list(result.parameters), list(result.notes)
         slot.measurements = [m for m in result.measurements if m.name != "readback.match"]
@@ -242,6 +264,10 @@ class UnitSteps:
         self.e.bus.emit(docs.EventPage("gimbal", [self.e.now()], {
             "outer": [o.position], "inner": [i.position], "outer_target": [o.commanded],
             "inner_target": [i.commanded], "outer_status": [o.status_word], "inner_status": [i.status_word]}))
+
+
+def _warm_up() -> None:
+    import station.analysis  # noqa: F401  (numpy and scipy load now, not at SAVE)
 
 
 def link_summary(drv) -> dict:
