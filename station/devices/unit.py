@@ -91,6 +91,7 @@ class UnitDriver:
         self.port, self.retries, self.time_scale, self.baudrate = port, retries, time_scale, baudrate
         self.timeout_s, self.link_timeout_s, self.boot_timeout_s = timeout_s, link_timeout_s, boot_timeout_s
         self.on_link_change = on_link_change
+        self.on_frame: Callable[[str, int, int, bytes], None] | None = None  # every command and answer, for the record
         self.min_wall_s, self.link_min_wall_s = min_wall_s, link_min_wall_s
         self.samples = StreamBuffer(buffer_s)
         self.link_lost = asyncio.Event()  # set while the link is down
@@ -314,6 +315,8 @@ class UnitDriver:
         try:
             try:
                 self._ser.write(encode_frame(cmd, seq, payload))
+                if self.on_frame is not None:
+                    self.on_frame("tx", cmd, seq, payload)
             except (serial.SerialException, OSError) as exc:
                 self._port_failed(exc)
                 raise UnitLinkLost(f"{self.port}: write failed: {exc}") from exc
@@ -386,6 +389,8 @@ class UnitDriver:
             if not self._link_ok and not self._failed:
                 self._set_link(True, "frames received")
         for f in frames:
+            if self.on_frame is not None and f.type != Event.SAMPLES:  # the stream is recorded on its own
+                self.on_frame("rx", f.type, f.seq, f.payload)
             try:
                 if f.type == Event.SAMPLES:
                     self.samples.append(SampleBlock.unpack(f.payload))

@@ -272,6 +272,9 @@ class Engine:
              "checks": dict(p.settings)},
             i.software_version, i.fixture_id,
             [{"slot": s.slot, "serial": s.expected_serial, "port": s.port} for s in self.slots]))
+        from station.mcap_recorder import IO, IO_KEYS
+
+        self.bus.emit(docs.Descriptor(IO, IO, IO_KEYS, source="unit drivers"))
         for name, keys in (("engine", {"state": {"dtype": "string"}, "event": {"dtype": "string"},
                                        "step": {"dtype": "integer"}}),
                            ("steps", {"index": {"dtype": "integer"}, "kind": {"dtype": "string"},

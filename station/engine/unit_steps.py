@@ -17,7 +17,7 @@ from station import mcap_recorder as layout
 from station.engine import documents as docs
 from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
-from station.protocol.messages import FACES, TICK_HZ, CalResult, Content
+from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
 from station.results import Outcome, first_failure, judge
 
 log = logging.getLogger(__name__)
@@ -65,6 +65,7 @@ class UnitSteps:
 
     async def _prepare_one(self, slot: UnitSlot) -> None:
         drv = slot.driver
+        drv.on_frame = lambda direction, ftype, seq, payload: self.emit_io(slot, direction, ftype, seq, payload)
         await drv.open()
         slot.opened = True
         ident = await drv.identify()
@@ -258,6 +259,12 @@ class UnitSteps:
         t = samples["tick"] / TICK_HZ + slot.tick_offset
         data = {name: samples[name] for name in samples.dtype.names}  # arrays: the recorder takes columns
         self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/samples", t, data))
+
+    def emit_io(self, slot: UnitSlot, direction: str, ftype: int, seq: int, payload: bytes) -> None:
+        name = next((e(ftype).name for e in (Cmd, Resp, Event) if ftype in e._value2member_map_), f"0x{ftype:02x}")
+        self.e.bus.emit(docs.EventPage(layout.IO, [self.e.now()], {
+            "serial": [slot.name], "direction": [direction], "frame": [name], "seq": [seq],
+            "payload": [payload.hex()]}))
 
     def emit_gimbal(self, status) -> None:
         o, i = status.outer, status.inner

@@ -50,6 +50,10 @@ async def test_plate_of_eight_good_units_all_pass(tmp_path):
     # the recording reads back completely, every channel has a schema, and analysis reproduces the run
     run = read_run(result.mcap_path)
     assert not run.truncated and run.start and run.stop
+    io = run.topics["io"]  # every command and every answer, per unit
+    assert {"CALIBRATE", "ACK", "CAL_RESULT", "SAVE", "GET_CAL", "CAL_DATA"} <= set(io["frame"])
+    sent = [f for f, d in zip(io["frame"], io["direction"], strict=True) if d == "tx"]
+    assert sent.count("CALIBRATE") >= 8 * 16
     assert analyze_command(str(result.mcap_path), json_out=True) == 0
 
 
