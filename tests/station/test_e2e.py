@@ -1,5 +1,7 @@
 """End to end: the station calibrates simulated plates over real ptys and a real Modbus TCP socket."""
 
+import asyncio
+
 import numpy as np
 import pytest
 
@@ -138,3 +140,38 @@ async def test_operator_abort_restores_previous_calibration(tmp_path):
     assert outcomes(result) == [(Outcome.ABORTED, "ABORTED")] * 2
     for unit, prev in zip(bay.units, holder["previous"], strict=True):
         assert same_cal(unit.firmware.ram, prev) and same_cal(unit.nvm.cal, prev)
+
+
+async def test_pause_waits_at_a_checkpoint_and_stop_ends_at_the_next(tmp_path):
+    holder, seen = {}, {}
+
+    import station.runs as runs
+
+    orig = runs.Engine
+
+    class Spy(orig):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            holder["engine"] = self
+
+    async def pause_then_stop():
+        engine = holder["engine"]
+        engine.pause()
+        seen["paused_state"] = engine.sm.state.value
+        step = engine.step_index
+        await asyncio.sleep(0.5)  # paused: the step in hand finishes, the next one waits at its gate
+        seen["moved_on"] = engine.step_index > step + 1
+        engine.resume()
+        engine.stop()
+
+    def obs(bay):
+        return at_step(10, pause_then_stop)
+    obs.wants_bay = True
+
+    runs.Engine = Spy
+    try:
+        result, _ = await run_sim_plate(tmp_path, units=1, speed=20, observers=[obs])
+    finally:
+        runs.Engine = orig
+    assert seen == {"paused_state": "paused", "moved_on": False}
+    assert outcomes(result) == [(Outcome.ABORTED, "STOPPED")]
