@@ -1,0 +1,14 @@
+"""Every router of the dashboard, in one place."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+
+def include_all(app: FastAPI) -> None:
+    from web import pages
+    from web.api import analytics, batches, health, line, records, session, stations, users
+
+    for module in (health, session, users, line, stations, batches, records, analytics):
+        app.include_router(module.router)
+    pages.mount(app)
