@@ -1,0 +1,60 @@
+// Shared by every page: the API call with the CSRF header, the login check, the navigation bar.
+"use strict";
+
+function csrfToken() {
+  const m = document.cookie.match(/(?:^|;\s*)nt_csrf=([^;]+)/);
+  return m ? decodeURIComponent(m[1]) : "";
+}
+
+class ApiError extends Error {
+  constructor(status, detail) { super(detail); this.status = status; this.detail = detail; }
+}
+
+// api("POST", "/api/v1/...", {json}) -> parsed JSON (or null for 204); throws ApiError with the server's words
+async function api(method, path, body) {
+  const opts = { method, headers: { "Accept": "application/json" }, credentials: "same-origin" };
+  if (method !== "GET" && method !== "HEAD") opts.headers["X-CSRF-Token"] = csrfToken();
+  if (body !== undefined) { opts.headers["Content-Type"] = "application/json"; opts.body = JSON.stringify(body); }
+  const r = await fetch(path, opts);
+  if (r.status === 401 && !path.endsWith("/session")) { location.href = "/login?next=" + encodeURIComponent(location.pathname); }
+  if (r.status === 204) return null;
+  const text = await r.text();
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (e) { data = { detail: text }; }
+  if (!r.ok) {
+    let d = data && data.detail !== undefined ? data.detail : r.statusText;
+    if (Array.isArray(d)) d = d.map(e => (e.loc ? e.loc.slice(1).join(".") + ": " : "") + e.msg).join("; ");
+    throw new ApiError(r.status, String(d));
+  }
+  return data;
+}
+
+function el(tag, attrs, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (k === "class") e.className = v; else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== null && v !== undefined && v !== false) e.setAttribute(k, v === true ? "" : v);
+  }
+  for (const c of children.flat()) if (c !== null && c !== undefined) e.append(c instanceof Node ? c : String(c));
+  return e;
+}
+
+let ME = null;
+const NAV = [["/", "Line", "line.read"], ["/operator", "Operator", "run.start"], ["/records", "Records", "records.read"],
+             ["/quality", "Quality", "analytics.read"], ["/admin", "Admin", "users.manage"]];
+
+// Fetch who is logged in, draw the navigation bar into <header id="nav">, return the user.
+async function boot(active) {
+  ME = await api("GET", "/api/v1/session");
+  const nav = document.getElementById("nav");
+  if (nav) {
+    nav.replaceChildren(el("span", { class: "brand" }, "NT-ARS line"),
+      ...NAV.filter(n => ME.permissions.includes(n[2])).map(n =>
+        el("a", { href: n[0], class: n[0] === active ? "active" : "" }, n[1])),
+      el("span", { class: "who", id: "who" }, `${ME.username} (${ME.role})`),
+      el("button", { class: "logout", id: "logout", onclick: async () => { await api("DELETE", "/api/v1/session"); location.href = "/login"; } }, "Log out"));
+  }
+  return ME;
+}
+
+function fmtTime(ts) { return ts ? new Date(typeof ts === "number" ? ts * 1000 : ts).toLocaleString() : ""; }
