@@ -125,4 +125,5 @@ def require(permission: str):
             raise HTTPException(403, f"the {p.role} role may not {permission}")
         return p
 
+    dependency.permission = permission  # read by the permission-matrix test
     return Depends(dependency)
