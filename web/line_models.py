@@ -62,6 +62,17 @@ class CommandAck(_Strict):
     message: str = Field("", max_length=500)
 
 
+class FinishedUnit(_Strict):
+    """A unit whose plate ended, reported until a report carrying it has been answered (at least once)."""
+
+    batch_id: str | None = Field(None, max_length=64)
+    command_id: str | None = Field(None, max_length=64)
+    bay: str = Name
+    serial: str = Field(max_length=64)
+    outcome: SlotOutcome
+    run_id: str | None = Field(None, max_length=64)
+
+
 class StationReport(_Strict):
     station: str = Name
     version: str = Field("", max_length=64)
@@ -71,6 +82,7 @@ class StationReport(_Strict):
     acks: list[CommandAck] = Field(default_factory=list, max_length=100)
     forward_pending: int = Field(0, ge=0)  # records waiting for the central store
     forward_error: str | None = Field(None, max_length=500)
+    finished: list[FinishedUnit] = Field(default_factory=list, max_length=512)
 
 
 class Command(_Strict):
