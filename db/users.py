@@ -15,6 +15,7 @@ from db.models import ROLES
 from db.schema import api_tokens, users
 
 _USER_VIEW = ("username", "role", "created_at", "disabled_at")
+TOKEN_ID_LEN = 16  # hex digits of the token's SHA-256 that name it in lists and URLs
 
 
 def hash_token(token: str) -> str:
@@ -120,15 +121,40 @@ class UsersMixin:
             return None
         return _view(row)
 
+    def list_api_tokens(self, username: str | None = None) -> list[dict]:
+        """Tokens (never their values), newest first: `id` is the start of the token's SHA-256, enough to name
+        it for `revoke_api_token_id` and useless to an attacker."""
+        q = sa.select(api_tokens).order_by(api_tokens.c.created_at.desc(), api_tokens.c.token_sha256)
+        if username is not None:
+            q = q.where(api_tokens.c.username == username)
+        with self.engine.connect() as conn:
+            return [
+                {"id": r.token_sha256[:TOKEN_ID_LEN], "username": r.username, "label": r.label,
+                 "created_at": r.created_at, "expires_at": r.expires_at, "revoked_at": r.revoked_at}
+                for r in conn.execute(q)
+            ]
+
     def revoke_api_token(self, token: str, actor: str) -> None:
-        digest = hash_token(token)
+        self._revoke(api_tokens.c.token_sha256 == hash_token(token), actor)
+
+    def revoke_api_token_id(self, token_id: str, actor: str) -> dict:
+        """Revoke by the `id` from `list_api_tokens`; returns the token's owner and label."""
+        if len(token_id) != TOKEN_ID_LEN or any(c not in "0123456789abcdef" for c in token_id):
+            raise KeyError("unknown token")
+        return self._revoke(api_tokens.c.token_sha256.startswith(token_id, autoescape=True), actor)
+
+    def _revoke(self, where, actor: str) -> dict:
         now = self.clock()
         with self.write_engine.begin() as conn:
-            row = conn.execute(sa.select(api_tokens).where(api_tokens.c.token_sha256 == digest)).first()
-            if row is None:
+            rows = conn.execute(sa.select(api_tokens).where(where)).all()
+            if len(rows) != 1:
                 raise KeyError("unknown token")
-            conn.execute(
-                api_tokens.update().where(api_tokens.c.token_sha256 == digest).values(revoked_at=now)
-            )
-            after = {"label": row.label, "token_sha256_prefix": digest[:12]}
-            append.append_audit(conn, now, actor, "token.revoke", "users", row.username, None, after)
+            row = rows[0]
+            digest = row.token_sha256
+            if row.revoked_at is None:  # revoking twice keeps the first time and adds no audit event
+                conn.execute(
+                    api_tokens.update().where(api_tokens.c.token_sha256 == digest).values(revoked_at=now)
+                )
+                after = {"label": row.label, "token_sha256_prefix": digest[:12]}
+                append.append_audit(conn, now, actor, "token.revoke", "users", row.username, None, after)
+        return {"username": row.username, "label": row.label}

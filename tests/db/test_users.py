@@ -41,3 +41,24 @@ def test_api_tokens_store_only_a_hash(store):
     assert store.token_user(token) is None
     store.disable_user("svc", actor="admin")
     assert store.get_user("svc")["disabled_at"] is not None
+
+
+def test_token_list_and_revoke_by_id(store):
+    store.create_user("svc", "technician", "h")
+    store.create_user("bot", "operator", "h")
+    t1 = store.create_api_token("svc", "dash", actor="admin")
+    store.create_api_token("bot", "ci", actor="admin")
+    listed = store.list_api_tokens()
+    assert {t["label"] for t in listed} == {"dash", "ci"}
+    assert all(t1 not in str(t) and len(t["id"]) == 16 for t in listed)
+    (svc_tok,) = store.list_api_tokens("svc")
+    assert svc_tok["revoked_at"] is None
+    assert store.revoke_api_token_id(svc_tok["id"], actor="admin") == {"username": "svc", "label": "dash"}
+    assert store.token_user(t1) is None and store.list_api_tokens("svc")[0]["revoked_at"] is not None
+    store.revoke_api_token_id(svc_tok["id"], actor="admin")  # a second revoke changes nothing
+    for bad in ("0" * 16, "%" * 16, svc_tok["id"][:8]):
+        with pytest.raises(KeyError):
+            store.revoke_api_token_id(bad, actor="admin")
+    with store.engine.connect() as conn:
+        revokes = conn.execute(sa.select(audit_events).where(audit_events.c.action == "token.revoke")).all()
+    assert len(revokes) == 1 and store.verify().ok

@@ -2,44 +2,69 @@
 
 from __future__ import annotations
 
+import time
+
 from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, Field
 
 from web.permissions import ROLE_PERMISSIONS
-from web.security import CSRF_COOKIE, SESSION_COOKIE, authenticate
+from web.security import CSRF_COOKIE, PASSWORD_MAX, SESSION_COOKIE, authenticate
 
 router = APIRouter(prefix="/api/v1", tags=["session"])
 
+# no control characters: they are never in a username, and PostgreSQL refuses NUL in text
+_PRINTABLE = r"^[^\x00-\x1f\x7f]+$"
+
 
 class Login(BaseModel):
-    username: str = Field(min_length=1, max_length=64)
-    password: str = Field(min_length=1, max_length=1024)
+    username: str = Field(min_length=1, max_length=64, pattern=_PRINTABLE)
+    password: str = Field(min_length=1, max_length=PASSWORD_MAX)
 
 
 class Me(BaseModel):
     username: str
     role: str
-    via: str
+    via: str = Field(description='"session" (a browser\'s cookie) or "token" (a bearer token)')
     permissions: list[str]
-    csrf_token: str | None = None
+    csrf_token: str | None = Field(None, description="echo in X-CSRF-Token on every unsafe request")
+    expires_in_s: float | None = Field(None, description="the session ends this many seconds from now")
 
 
-@router.post("/session", response_model=Me, summary="Log in with a username and password")
+class Problem(BaseModel):
+    detail: str
+
+
+@router.post("/session", response_model=Me, summary="Log in with a username and password",
+             responses={401: {"model": Problem, "description": "wrong username or password, or a disabled user"},
+                        429: {"model": Problem, "description": "too many failed logins for this username; "
+                                                               "see Retry-After"}})
 def login(body: Login, request: Request, response: Response) -> Me:
     st = request.app.state
+    throttle = st.sessions.throttle
+    wait = throttle.retry_after(body.username)
+    if wait is not None:
+        raise HTTPException(429, f"too many failed logins for {body.username!r}: try again in {wait} s",
+                            headers={"Retry-After": str(wait)})
     user = st.store.get_user(body.username)
     stored = user.get("password_hash") if user else None
     if not st.passwords.verify(stored, body.password) or user is None or user.get("disabled_at"):
+        throttle.failed(body.username)
+        # one answer for all three, so the login does not tell who exists or who is disabled
         raise HTTPException(401, "wrong username or password")
+    throttle.succeeded(body.username)
     token, s = st.sessions.create(user["username"], user["role"])
     secure = st.cfg.secure_cookies
-    response.set_cookie(SESSION_COOKIE, token, httponly=True, samesite="strict", secure=secure, path="/")
-    response.set_cookie(CSRF_COOKIE, s.csrf, httponly=False, samesite="strict", secure=secure, path="/")
+    max_age = int(st.sessions.ttl_s)
+    response.set_cookie(SESSION_COOKIE, token, max_age=max_age, httponly=True, samesite="strict", secure=secure,
+                        path="/")
+    response.set_cookie(CSRF_COOKIE, s.csrf, max_age=max_age, httponly=False, samesite="strict", secure=secure,
+                        path="/")
     return Me(username=s.username, role=s.role, via="session", permissions=sorted(ROLE_PERMISSIONS[s.role]),
-              csrf_token=s.csrf)
+              csrf_token=s.csrf, expires_in_s=round(st.sessions.ttl_s, 1))
 
 
-@router.delete("/session", status_code=204, summary="Log out")
+@router.delete("/session", status_code=204, summary="Log out (ends the session; needs X-CSRF-Token)",
+               responses={403: {"model": Problem, "description": "CSRF token missing or wrong"}})
 def logout(request: Request, response: Response) -> Response:
     p = authenticate(request)  # checks CSRF: a forged request must not log anyone out
     if p is not None and p.via == "session":
@@ -50,11 +75,12 @@ def logout(request: Request, response: Response) -> Response:
     return response
 
 
-@router.get("/session", response_model=Me, summary="The logged-in user, their role and permissions")
+@router.get("/session", response_model=Me, summary="The logged-in user, their role and permissions",
+            responses={401: {"model": Problem, "description": "not logged in"}})
 def me(request: Request) -> Me:
     p = authenticate(request)
     if p is None:
         raise HTTPException(401, "not logged in")
     s = request.app.state.sessions.get(request.cookies.get(SESSION_COOKIE)) if p.via == "session" else None
     return Me(username=p.username, role=p.role, via=p.via, permissions=sorted(ROLE_PERMISSIONS.get(p.role, ())),
-              csrf_token=s.csrf if s else None)
+              csrf_token=s.csrf if s else None, expires_in_s=round(s.expires - time.time(), 1) if s else None)
