@@ -37,3 +37,13 @@ def login(base: str, username: str) -> httpx.Client:
     r.raise_for_status()
     c.headers["X-CSRF-Token"] = r.json()["csrf_token"]
     return c
+
+
+def bearer(base: str, token: str) -> httpx.Client:
+    """A client that authenticates with an API token only (no cookies, no CSRF header)."""
+    return httpx.Client(base_url=base, timeout=10, headers={"Authorization": f"Bearer {token}"})
+
+
+def admin_token(store, username: str = "ada", label: str = "tests") -> str:
+    """An API token for a seeded user, issued through the store (as `station users token` does)."""
+    return store.create_api_token(username, label, actor="test")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 from fastapi import APIRouter, HTTPException, Request, Response
@@ -54,7 +55,7 @@ def login(body: Login, request: Request, response: Response) -> Me:
     throttle.succeeded(body.username)
     token, s = st.sessions.create(user["username"], user["role"])
     secure = st.cfg.secure_cookies
-    max_age = int(st.sessions.ttl_s)
+    max_age = max(1, math.ceil(st.sessions.ttl_s))  # 0 would tell the browser to drop the cookie at once
     response.set_cookie(SESSION_COOKIE, token, max_age=max_age, httponly=True, samesite="strict", secure=secure,
                         path="/")
     response.set_cookie(CSRF_COOKIE, s.csrf, max_age=max_age, httponly=False, samesite="strict", secure=secure,
