@@ -1,0 +1,243 @@
+"""One bay under the station service: its gimbal and plate, the run in hand, and the status it reports.
+
+A bay takes one plate at a time. `start` loads the plate (on a simulated bay the simulator swaps the units
+in, as an operator would), checks every serial against the retest policy, writes the in-flight journal,
+runs the plan and stores one record per unit; the status follows the engine's documents as they come."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from station import __version__
+from station.engine.runner import StationInfo
+from station.runs import BayEndpoints, run_plate
+from station.service.journal import Journal
+
+log = logging.getLogger(__name__)
+
+
+# what the line sees of the engine's own states while a plate runs
+_ENGINE_STATES = {"paused": "paused", "stopping": "stopping", "aborting": "stopping", "faulted": "faulted"}
+
+
+class BayBusy(RuntimeError):
+    pass
+
+
+@dataclass
+class ServiceContext:
+    station: str
+    plan: object  # station.engine.plan.Plan
+    prediction: object  # station.recipes.predict.Prediction
+    writer: object  # RecordStore or ForwardingStore
+    data_dir: Path
+    speed: float
+    journal: Journal
+    notify: object = None  # called with no argument whenever a bay's status changes
+
+
+@dataclass
+class LastPlate:
+    slots: list[dict] = field(default_factory=list)
+    exit_status: str | None = None
+    reason: str | None = None
+    ended: float | None = None
+
+
+class BayController:
+    def __init__(self, name: str, ctx: ServiceContext, endpoints=None, sim=None, plate_size: int = 8,
+                 accepts_batch: bool = True, fixture_id: str | None = None) -> None:
+        self.name, self.ctx = name, ctx
+        self.endpoints = endpoints  # BayEndpoints of a hardware bay
+        self.sim = sim  # fixtures.bay.SimBay of a simulated bay (swaps the plate in `load`)
+        self.plate_size, self.accepts_batch = plate_size, accepts_batch
+        self.fixture_id = fixture_id or (f"sim-{name}" if sim is not None else name)
+        self.state = "idle"
+        self.engine = None
+        self.task: asyncio.Task | None = None
+        self.serials: list[str | None] = []
+        self.operator: str | None = None
+        self.batch_id: str | None = None
+        self.command_id: str | None = None
+        self.alarms: list[dict] = []
+        self.last = LastPlate()
+        self.changed_at = time.time()
+        self.step: dict | None = None
+        self.plates_done = 0
+
+    # ---- control ---------------------------------------------------------------------------------------
+    def start(self, serials: list[str | None], operator: str, batch_id: str | None = None,
+              on_done=None, command_id: str | None = None) -> asyncio.Task:
+        if self.state != "idle":
+            raise BayBusy(f"{self.name} is {self.state}; a plate can start only when it is idle")
+        serials = list(serials)
+        if not any(serials):
+            raise ValueError("scan at least one serial number")
+        if len(serials) > self.plate_size:
+            raise ValueError(f"{self.name} holds {self.plate_size} units, got {len(serials)} serial numbers")
+        named = [s for s in serials if s]
+        if len(set(named)) != len(named):
+            raise ValueError("the same serial number is scanned twice")
+        refused = self._refused(named)
+        if refused:
+            raise ValueError("; ".join(refused))
+        self.serials, self.operator, self.batch_id, self.command_id = serials, operator, batch_id, command_id
+        self.last = LastPlate()
+        self._set_state("loading")
+        self.task = asyncio.create_task(self._run(on_done), name=f"bay-{self.name}")
+        return self.task
+
+    def abort(self, reason: str = "aborted by the operator") -> None:
+        if self.engine is None:
+            raise BayBusy(f"{self.name} has no run to abort")
+        self.engine.abort(reason)
+
+    def stop(self) -> None:
+        if self.engine is None:
+            raise BayBusy(f"{self.name} has no run to stop")
+        self.engine.stop()
+
+    def pause(self) -> None:
+        if self.engine is None:
+            raise BayBusy(f"{self.name} has no run to pause")
+        self.engine.pause()
+        self._touch()
+
+    def resume(self) -> None:
+        if self.engine is None:
+            raise BayBusy(f"{self.name} has no run to resume")
+        self.engine.resume()
+        self._touch()
+
+    def reset(self) -> None:
+        """A technician has looked at the fault: the bay may take work again."""
+        if self.state != "faulted":
+            raise BayBusy(f"{self.name} is {self.state}, not faulted")
+        self.alarms = []
+        self._set_state("idle")
+
+    # ---- the plate -------------------------------------------------------------------------------------
+    def _refused(self, serials: list[str]) -> list[str]:
+        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        out = []
+        for serial in serials:
+            try:
+                store.check_can_test(serial, self.ctx.plan.recipe_name)
+            except Exception as exc:  # SerialNumberError, RetestLimitError: each says what and why
+                out.append(str(exc))
+        return out
+
+    async def _load(self) -> BayEndpoints:
+        named = [s for s in self.serials if s]
+        if self.sim is not None:
+            await self.sim.replace_plate(named)
+            ep = self.sim.endpoints()
+            return BayEndpoints(f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}",
+                                [u["port"] for u in ep["units"]], [u["serial"] for u in ep["units"]])
+        # hardware: slot i is port i; empty slots are left out of the run
+        pairs = [(p, s) for p, s in zip(self.endpoints.unit_ports, self.serials, strict=False) if s]
+        return BayEndpoints(self.endpoints.gimbal_url, [p for p, _ in pairs], [s for _, s in pairs])
+
+    async def _run(self, on_done) -> None:
+        plan, ctx = self.ctx.plan, self.ctx
+        plate_id = str(uuid.uuid4())
+        info = StationInfo(ctx.station, self.name, self.operator or "unknown", self.fixture_id, __version__)
+        entry = {"plate_id": plate_id, "station": ctx.station, "bay": self.name, "serials": self.serials,
+                 "operator": info.operator, "recipe_name": plan.recipe_name, "recipe_version": plan.recipe_version,
+                 "recipe_sha256": plan.recipe_sha256, "software_version": __version__,
+                 "fixture_id": self.fixture_id, "started": time.time(), "batch_id": self.batch_id,
+                 "command_id": self.command_id}
+        result = None
+        try:
+            ctx.journal.begin(self.name, entry)  # before anything moves
+            endpoints = await self._load()
+            self._set_state("running")
+            result = await run_plate(plan, endpoints, info, ctx.data_dir, ctx.writer, time_scale=ctx.speed,
+                                     observers=[self._observer], on_engine=self._on_engine)
+            ctx.journal.end(self.name)  # the records are stored (or queued for the central store)
+            self._finished(result)
+        except Exception as exc:
+            log.exception("bay %s: the plate failed outside the engine", self.name)
+            self._fault("BAY_FAILED", f"{type(exc).__name__}: {exc}")
+            # the journal stays: the next start records these units as interrupted
+        finally:
+            self.engine = None
+            self.step = None
+            self.plates_done += 1
+            if self.state not in ("faulted",):
+                self._set_state("idle")
+            if on_done is not None:
+                with contextlib.suppress(Exception):
+                    on_done(self, result)
+
+    def _on_engine(self, engine) -> None:
+        self.engine = engine
+        self.ctx.journal.update(self.name, run_uid=engine.run_uid)
+
+    def _observer(self, bus) -> asyncio.Task:
+        sub = bus.subscribe(f"status-{self.name}", maxsize=500)
+        return asyncio.create_task(self._follow(sub), name=f"status-{self.name}")
+
+    async def _follow(self, sub) -> None:
+        steps = self.ctx.plan.steps
+        async for doc in sub:
+            if doc.kind == "event_page" and doc.descriptor == "steps":
+                i = int(doc.data["index"][-1])
+                self.step = {"index": i, "count": len(steps), "label": str(doc.data["label"][-1])[:200]}
+                self._touch()
+            elif doc.kind == "event_page" and (doc.descriptor == "engine" or doc.descriptor.endswith("/result")):
+                self._touch()
+
+    def _finished(self, result) -> None:
+        rep = result.report
+        self.last = LastPlate(
+            [{"slot": i + 1, "serial": s.serial or s.expected_serial, "outcome": str(s.outcome) if s.outcome else None,
+              "failure_code": s.failure_code, "reason": s.failure_message, "run_id": str(result.run_ids[s.slot])}
+             for i, s in enumerate(rep.slots)], rep.exit_status, rep.reason, time.time())
+        if rep.exit_status == "error":
+            self._fault("RUN_ERROR", rep.reason)
+
+    def _fault(self, code: str, message: str) -> None:
+        self.alarms.append({"code": code[:64], "message": message[:500], "since": time.time(), "severity": "fault"})
+        self._set_state("faulted")
+
+    # ---- status ----------------------------------------------------------------------------------------
+    def _set_state(self, state: str) -> None:
+        self.state = state
+        self._touch()
+
+    def _touch(self) -> None:
+        self.changed_at = time.time()
+        if self.ctx.notify is not None:
+            self.ctx.notify()
+
+    def status(self) -> dict:
+        pred = self.ctx.prediction
+        e = self.engine
+        elapsed = e.now() if e is not None else None
+        progress = 0.0
+        if self.step is not None and pred.total > 0:
+            progress = min(1.0, sum(pred.step_seconds[: self.step["index"]]) / pred.total)
+        if e is not None:
+            slots = [{"slot": i + 1, "serial": s.serial or s.expected_serial,
+                      "outcome": str(s.outcome) if s.outcome else None, "failure_code": s.failure_code,
+                      "reason": s.failure_message} for i, s in enumerate(e.slots)]
+        elif self.last.slots and self.state in ("idle", "faulted"):
+            slots = self.last.slots
+        else:
+            slots = [{"slot": i + 1, "serial": s} for i, s in enumerate(self.serials) if s]
+        state = self.state
+        if e is not None and state == "running":
+            state = _ENGINE_STATES.get(e.sm.state.value, state)
+        return {"bay": self.name, "state": state, "run_uid": e.run_uid if e is not None else None,
+                "recipe": self.ctx.plan.recipe_name, "operator": self.operator, "step": self.step,
+                "progress": round(progress, 4), "elapsed_s": round(elapsed, 2) if elapsed is not None else None,
+                "expected_s": round(pred.total, 2), "slots": slots, "alarms": list(self.alarms)[-50:],
+                "changed_at": self.changed_at, "plate_size": self.plate_size,
+                "accepts_batch": self.accepts_batch and self.state == "idle"}

@@ -1,0 +1,134 @@
+"""`station.toml`: the station service's configuration, validated with file/field/problem errors.
+
+[station]   name, data_dir, db (local store), central (the line's PostgreSQL, store-and-forward), recipe,
+            speed (simulated bays only), shutdown_grace_s
+[dashboard] url, token (or token_env / token_file), heartbeat_s
+[queue]     file (CSV of serial numbers), generate (the demo's endless feeder), idle_s
+[[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects} or gimbal + units
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+NAME = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
+
+
+class ConfigError(ValueError):
+    pass
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SimBayConfig(_Strict):
+    units: int = Field(8, ge=1, le=8)
+    seed: int = 1
+    defects: dict[str, str] = Field(default_factory=dict)  # serial or 1-based slot -> defect mode
+    transport: str = Field("pty", pattern="^(pty|socket)$")
+
+
+class BayConfig(_Strict):
+    name: str = Field(pattern=NAME)
+    plate_size: int = Field(8, ge=1, le=64)
+    accepts_batch: bool = True
+    fixture_id: str | None = Field(None, max_length=64)
+    sim: SimBayConfig | None = None
+    gimbal: str | None = None  # tcp://host:port or rtu:///dev/ttyX
+    units: list[str] = Field(default_factory=list)  # serial ports, one per slot
+
+    @model_validator(mode="after")
+    def _hardware_or_sim(self):
+        if (self.sim is None) == (self.gimbal is None):
+            raise ValueError("a bay needs exactly one of `sim` or `gimbal` (with `units`)")
+        if self.gimbal is not None and not self.units:
+            raise ValueError("a hardware bay needs `units`, one serial port per slot")
+        if self.sim is not None:
+            self.plate_size = min(self.plate_size, self.sim.units)
+        else:
+            self.plate_size = min(self.plate_size, len(self.units))
+        return self
+
+
+class StationSection(_Strict):
+    name: str = Field(pattern=NAME)
+    data_dir: Path = Path("var")
+    db: str | None = None  # default: SQLite in data_dir
+    central: str | None = None
+    recipe: Path = Path("recipes/nt-ars-standard.toml")
+    speed: float = Field(1.0, ge=1.0, le=100.0)
+    shutdown_grace_s: float = Field(300.0, ge=0.0)  # wall seconds to let the cycle in hand finish
+
+
+class DashboardSection(_Strict):
+    url: str = Field(pattern=r"^https?://")
+    token: str | None = None
+    token_env: str | None = None
+    token_file: Path | None = None
+    heartbeat_s: float = Field(1.0, gt=0.05, le=60.0)
+
+    def resolve_token(self) -> str:
+        if self.token:
+            return self.token
+        if self.token_env and os.environ.get(self.token_env):
+            return os.environ[self.token_env].strip()
+        if self.token_file and self.token_file.is_file():
+            return self.token_file.read_text().strip()
+        raise ConfigError("[dashboard] needs an API token: set token, token_env (a set variable) or token_file")
+
+
+class QueueSection(_Strict):
+    file: Path | None = None
+    generate: bool = False  # make up serial numbers and keep calibrating (the demo)
+    generate_prefix: str = Field("NTD", pattern=r"^[A-Z]{3}$")
+    idle_s: float = Field(0.0, ge=0.0)  # wall seconds a bay rests between queued plates
+
+
+class StationConfig(_Strict):
+    station: StationSection
+    dashboard: DashboardSection | None = None
+    queue: QueueSection = Field(default_factory=QueueSection)
+    bay: list[BayConfig] = Field(min_length=1, max_length=16)
+
+    @model_validator(mode="after")
+    def _unique_bays(self):
+        names = [b.name for b in self.bay]
+        if len(set(names)) != len(names):
+            raise ValueError(f"bay names must be unique, got {names}")
+        return self
+
+
+def load_config(path: str | Path, overrides: dict | None = None) -> StationConfig:
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    for section, values in (overrides or {}).items():
+        raw.setdefault(section, {}).update(values)
+    try:
+        cfg = StationConfig.model_validate(raw)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
+        raise ConfigError(f"{path}: {problems}") from exc
+    base = path.parent
+    # relative paths in the file are relative to the file, so a config works from any directory
+    recipe = _rel(base, cfg.station.recipe)
+    cfg.station.recipe = recipe if recipe.exists() or not cfg.station.recipe.exists() else cfg.station.recipe
+    cfg.station.data_dir = _rel(base, cfg.station.data_dir)
+    if cfg.queue.file is not None:
+        cfg.queue.file = _rel(base, cfg.queue.file)
+    if cfg.dashboard and cfg.dashboard.token_file:
+        cfg.dashboard.token_file = _rel(base, cfg.dashboard.token_file)
+    return cfg
+
+
+def _rel(base: Path, p: Path) -> Path:
+    return p if p.is_absolute() else (base / p)

@@ -1,0 +1,239 @@
+"""The station service: its bays, the link to the dashboard, the local queue, recovery and shutdown.
+
+Work comes from three places: commands in the dashboard's answers (the operator's screen, the API, the
+line's batch queue), and the station's own queue (a CSV file, or the demo's endless feeder). Every plate
+runs through `BayController`, so all of them are recorded the same way."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+
+from station import __version__
+from station.recipes.compiler import compile_recipe
+from station.recipes.predict import predict
+from station.runs import BayEndpoints
+from station.service.bay import BayBusy, BayController, ServiceContext
+from station.service.config import StationConfig
+from station.service.journal import Journal, interrupted_records
+from station.service.link import HttpLink, LinkError
+from station.service.queue import LocalQueue
+
+log = logging.getLogger(__name__)
+
+
+class StationService:
+    def __init__(self, cfg: StationConfig, writer=None, sim_factory=None) -> None:
+        self.cfg = cfg
+        self.name = cfg.station.name
+        self.writer = writer
+        self.sim_factory = sim_factory  # async (bay name, SimBayConfig, speed) -> a started SimBay
+        self.bays: dict[str, BayController] = {}
+        self.sims: list = []
+        self.link: HttpLink | None = None
+        self.queue = LocalQueue(cfg.queue.file, cfg.queue.generate, cfg.queue.generate_prefix, self.name)
+        self.acks: list[dict] = []
+        self.finished: list[dict] = []  # units whose plate ended, until a report carrying them is answered
+        self._changed = asyncio.Event()
+        self._stopping = asyncio.Event()
+        self._tasks: list[asyncio.Task] = []
+        self._closing = False
+        self.reports_sent = 0
+
+    # ---- life cycle ------------------------------------------------------------------------------------
+    async def start(self) -> StationService:
+        st = self.cfg.station
+        plan, warnings = compile_recipe(st.recipe)
+        for w in warnings:
+            log.warning("recipe: %s", w)
+        if self.writer is None:
+            self.writer = _open_writer(self.cfg, plan)
+        data_dir = st.data_dir
+        data_dir.mkdir(parents=True, exist_ok=True)
+        ctx = ServiceContext(self.name, plan, predict(plan), self.writer, data_dir, st.speed,
+                             Journal(data_dir / "inflight"), notify=self._changed.set)
+        self.recover(ctx)
+        for b in self.cfg.bay:
+            sim, endpoints = None, None
+            if b.sim is not None:
+                if self.sim_factory is None:
+                    raise RuntimeError(f"bay {b.name} is simulated but no simulator was provided")
+                sim = await self.sim_factory(b.name, b.sim, st.speed)
+                self.sims.append(sim)
+            else:
+                endpoints = BayEndpoints(b.gimbal, list(b.units))
+            self.bays[b.name] = BayController(b.name, ctx, endpoints, sim, b.plate_size, b.accepts_batch,
+                                              b.fixture_id)
+        if self.cfg.dashboard is not None:
+            self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name)
+        self._tasks = [asyncio.create_task(self._report_loop(), name="report"),
+                       asyncio.create_task(self._feed_loop(), name="feed")]
+        log.info("station %s: %d bays, recipe %s", self.name, len(self.bays), plan.recipe_name)
+        return self
+
+    def recover(self, ctx: ServiceContext) -> int:
+        """Record as INTERRUPTED every unit of a plate the last process did not finish."""
+        n = 0
+        for entry in ctx.journal.leftovers():
+            records = interrupted_records(entry, ctx.data_dir / "runs")
+            for rec in records:
+                self.writer.write_run(rec)
+                self.finished.append({"batch_id": entry.get("batch_id"), "command_id": entry.get("command_id"),
+                                      "bay": entry["bay"], "serial": rec.serial, "outcome": "INTERRUPTED",
+                                      "run_id": str(rec.run_id)})
+            log.warning("bay %s: the last plate (%d units) was interrupted; recorded as INTERRUPTED",
+                        entry["bay"], len(records))
+            ctx.journal.end(entry["bay"])
+            n += len(records)
+        return n
+
+    def request_shutdown(self) -> None:
+        self._stopping.set()
+
+    async def serve(self) -> None:
+        await self._stopping.wait()
+        await self.shutdown()
+
+    async def shutdown(self, grace_s: float | None = None) -> None:
+        """Take no new work; let the cycles in hand finish for `grace_s`, then abort them safely."""
+        self._closing = True
+        grace = self.cfg.station.shutdown_grace_s if grace_s is None else grace_s
+        running = [b.task for b in self.bays.values() if b.task is not None and not b.task.done()]
+        if running:
+            log.info("shutting down: waiting up to %.0f s for %d cycles to finish", grace, len(running))
+            _, pending = await asyncio.wait(running, timeout=grace)
+            for b in self.bays.values():
+                if b.task in pending and b.engine is not None:
+                    b.engine.abort("the station is shutting down")
+            if pending:
+                await asyncio.wait(pending, timeout=60)
+        self._changed.set()
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(BaseException):
+                await t
+        with contextlib.suppress(Exception):
+            await self._send_report()  # the last word: idle, nothing in hand
+        if self.link is not None:
+            await self.link.close()
+        for sim in self.sims:
+            with contextlib.suppress(Exception):
+                await sim.stop()
+        if self.writer is not None:
+            close = self.writer.close
+            with contextlib.suppress(Exception):
+                close(flush_timeout=5.0) if hasattr(self.writer, "forward_pending") else close()
+
+    # ---- work ------------------------------------------------------------------------------------------
+    async def execute(self, cmd: dict) -> dict:
+        cid = str(cmd.get("id", ""))
+        bay = self.bays.get(cmd.get("bay", ""))
+        try:
+            if bay is None:
+                raise ValueError(f"station {self.name} has no bay {cmd.get('bay')!r}")
+            kind = cmd.get("type")
+            if kind == "start":
+                if self._closing:
+                    raise BayBusy("the station is shutting down")
+                bay.start(cmd.get("serials") or [], cmd.get("operator") or "unknown", cmd.get("batch_id"),
+                          on_done=self._plate_done(cid), command_id=cid)
+            elif kind == "abort":
+                bay.abort(cmd.get("reason") or f"aborted by {cmd.get('operator') or 'the dashboard'}")
+            elif kind in ("stop", "pause", "resume", "reset"):
+                getattr(bay, kind)()
+            else:
+                raise ValueError(f"unknown command {kind!r}")
+            ack = {"id": cid, "ok": True, "message": f"{kind} accepted by {bay.name}"}
+        except (BayBusy, ValueError) as exc:
+            ack = {"id": cid, "ok": False, "message": str(exc)[:500]}
+        self.acks.append(ack)
+        self._changed.set()
+        return ack
+
+    def _plate_done(self, command_id: str | None):
+        def done(bay: BayController, result) -> None:
+            rows = []
+            for s in bay.last.slots or [{"slot": i + 1, "serial": s, "outcome": "ERROR", "run_id": None}
+                                        for i, s in enumerate(bay.serials) if s]:
+                if not s.get("serial"):
+                    continue
+                self.finished.append({"batch_id": bay.batch_id, "command_id": command_id, "bay": bay.name,
+                                      "serial": s["serial"], "outcome": s.get("outcome") or "ERROR",
+                                      "run_id": s.get("run_id")})
+                rows.append((s["serial"], s.get("run_id") or "", s.get("outcome") or "ERROR"))
+            if bay.batch_id == "local":
+                self.queue.mark_done(rows)
+            self._changed.set()
+
+        return done
+
+    async def _feed_loop(self) -> None:
+        """Idle bays that take batch work get the next plate of the station's own queue."""
+        idle_s = self.cfg.queue.idle_s
+        while True:
+            await asyncio.sleep(0.2)
+            if self._closing:
+                continue
+            for bay in self.bays.values():
+                last_end = bay.last.ended or 0.0
+                if bay.state != "idle" or not bay.accepts_batch or time.time() - last_end < idle_s:
+                    continue
+                serials = self.queue.take(bay.plate_size)
+                if not serials:
+                    break
+                try:
+                    bay.start(serials, "queue", "local", on_done=self._plate_done(None))
+                except (BayBusy, ValueError) as exc:
+                    log.error("bay %s refused a queued plate %s: %s", bay.name, serials, exc)
+                    self.queue.mark_done([(s, "", f"REFUSED: {exc}"[:200]) for s in serials])
+
+    # ---- reporting -------------------------------------------------------------------------------------
+    def report(self) -> dict:
+        fwd = self.writer.status() if hasattr(self.writer, "forward_pending") else None
+        return {"station": self.name, "version": __version__, "time": time.time(),
+                "heartbeat_s": self.cfg.dashboard.heartbeat_s if self.cfg.dashboard else 1.0,
+                "bays": [b.status() for b in self.bays.values()], "acks": list(self.acks)[-100:],
+                "forward_pending": int(fwd.get("pending_count") or 0) if fwd else 0,
+                "forward_error": (fwd.get("last_error") or None) if fwd else None,
+                "finished": list(self.finished)[:512]}
+
+    async def _report_loop(self) -> None:
+        if self.link is None:
+            return
+        heartbeat = self.cfg.dashboard.heartbeat_s
+        while True:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._changed.wait(), timeout=heartbeat)
+            self._changed.clear()
+            await asyncio.sleep(0.02)  # let a burst of changes go out as one report
+            with contextlib.suppress(LinkError):
+                await self._send_report()
+
+    async def _send_report(self) -> None:
+        if self.link is None:
+            return
+        rep = self.report()
+        commands = await self.link.report(rep)
+        self.reports_sent += 1
+        # answered: the acks and finished units it carried have arrived
+        n_acks, n_fin = len(rep["acks"]), len(rep["finished"])
+        self.acks = self.acks[n_acks:] if n_acks <= len(self.acks) else []
+        self.finished = self.finished[n_fin:]
+        for cmd in commands:
+            await self.execute(cmd)
+
+
+def _open_writer(cfg: StationConfig, plan):
+    from db.engine import default_url
+    from db.forward import ForwardingStore
+    from db.policy import Policy
+    from db.store import RecordStore
+
+    policy = Policy(max_attempts={plan.recipe_name: plan.max_attempts})
+    local = cfg.station.db or default_url(str(cfg.station.data_dir))
+    if cfg.station.central:
+        return ForwardingStore(local, cfg.station.central, policy=policy)
+    return RecordStore(local, policy=policy)
