@@ -1,7 +1,386 @@
-"""(to be built)"""
+"""Records and audit: search runs, a unit's whole history, one run's complete record and its plots, the MCAP
+download, dispositions (appended, never editing), the audit trail, the chain's verification and exports.
+
+Nothing here changes a record: there is no PUT, PATCH or DELETE on any of these paths (the router answers
+405), and a disposition is a new row that refers to the run."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+import contextlib
+import queue
+import threading
+import uuid
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
+from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import Path as PathParam
+from fastapi.responses import FileResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from db import export as db_export
+from db import queries as q
+from db import web_queries as wq
+from db.models import RunOutcome
+from web.permissions import allowed
+from web.plots import PlotCache
+from web.security import Principal, require
+
+Reader = Annotated[Principal, require("records.read")]
+Disposer = Annotated[Principal, require("disposition.add")]
+Auditor = Annotated[Principal, require("audit.read")]
 router = APIRouter(prefix="/api/v1", tags=["records"])
+
+SERIAL_RE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+Serial = Annotated[str, PathParam(pattern=SERIAL_RE, description="the unit's serial number")]
+SerialPrefix = Annotated[str | None, Query(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
+                                           description="serial numbers beginning with this")]
+Name64 = Annotated[str | None, Query(min_length=1, max_length=64)]
+Since = Annotated[datetime | None, Query(description="started at or after (ISO 8601; no zone means UTC)")]
+Until = Annotated[datetime | None, Query(description="started before (ISO 8601; no zone means UTC)")]
+_PLOTS = PlotCache()
+_404 = {404: {"description": "not found (the detail says what)"}}
+
+
+def utc(t: datetime | None) -> datetime | None:
+    return None if t is None else (t.replace(tzinfo=UTC) if t.tzinfo is None else t.astimezone(UTC))
+
+
+def run_filter(serial_prefix=None, outcome=None, station=None, recipe=None, since=None, until=None,
+               serial=None) -> wq.WebFilter:
+    since, until = utc(since), utc(until)
+    if since and until and since >= until:
+        raise HTTPException(422, "`since` must be before `until`")
+    return wq.WebFilter(serial=serial, since=since, until=until, station=station, recipe=recipe, outcome=outcome,
+                        serial_prefix=serial_prefix)
+
+
+# -- search -----------------------------------------------------------------------------------------------
+
+class RunSummary(BaseModel):
+    run_id: uuid.UUID
+    serial: str
+    attempt: int
+    station: str
+    bay: str
+    slot: int
+    operator: str
+    recipe_name: str
+    recipe_version: str
+    started_at: str
+    ended_at: str
+    outcome: str
+    failure_code: str | None
+    failure_message: str | None
+    seq: int
+
+
+class RunPage(BaseModel):
+    items: list[RunSummary]
+    limit: int
+    offset: int
+    more: bool = Field(description="another page follows")
+    next_offset: int | None
+    exact_unit: str | None = Field(None, description="the serial asked for, when a unit has exactly that serial")
+
+
+@router.get("/runs", response_model=RunPage, summary="Search runs, newest first")
+def search_runs(request: Request, p: Reader, serial: SerialPrefix = None,
+                outcome: RunOutcome | None = None, station: Name64 = None, recipe: Name64 = None,
+                since: Since = None, until: Until = None, limit: Annotated[int, Query(ge=1, le=200)] = 50,
+                offset: Annotated[int, Query(ge=0, le=100_000)] = 0) -> RunPage:
+    f = run_filter(serial, outcome, station, recipe, since, until)
+    with request.app.state.store.engine.connect() as conn:
+        items, more = wq.search_runs(conn, f, limit, offset)
+        exact = None
+        if serial and q.find_runs(conn, q.RunFilter(serial=serial), limit=1):
+            exact = serial
+    return RunPage(items=items, limit=limit, offset=offset, more=more, next_offset=offset + limit if more else None,
+                   exact_unit=exact)
+
+
+# -- records ----------------------------------------------------------------------------------------------
+
+def _roots(request: Request) -> list[Path]:
+    return [Path(r).resolve() for r in request.app.state.cfg.recordings_roots]
+
+
+def resolve_recording(request: Request, mcap_path: str | None) -> Path:
+    """The recording's file, if it lies under one of the configured roots (after resolving `..` and symbolic
+    links) and still exists; HTTPException otherwise."""
+    if not mcap_path:
+        raise HTTPException(404, "this run has no recording")
+    roots = _roots(request)
+    p = Path(mcap_path)
+    candidates = [p] if p.is_absolute() else [r / p for r in roots]
+    for c in candidates:
+        real = c.resolve()
+        if any(real.is_relative_to(r) for r in roots):
+            if not real.is_file():
+                raise HTTPException(404, f"the recording {p.name} is no longer on disk where the run stored it "
+                                         f"({mcap_path})")
+            return real
+    raise HTTPException(403, "the recording's path lies outside the dashboard's recordings roots; it is not served")
+
+
+def _recording_info(request: Request, rec: dict) -> dict:
+    art = rec["artifacts"]["mcap"]
+    base = f"/api/v1/runs/{rec['run_id']}"
+    try:
+        resolve_recording(request, art["path"])
+        ok, why = True, None
+    except HTTPException as exc:
+        ok, why = False, exc.detail
+    return {"available": ok, "reason": why, "download": f"{base}/recording" if ok else None,
+            "plots": f"{base}/plots" if ok else None, "sha256": art["sha256"], "size": art["size"]}
+
+
+def _pairs(params: list[dict]) -> list[dict]:
+    """The unit's and the host's value of each parameter side by side."""
+    rows: dict[str, dict] = {}
+    for prm in params:
+        r = rows.setdefault(prm["name"], {"name": prm["name"], "unit": prm["unit"], "unit_value": None,
+                                          "host_value": None, "host_sigma": None})
+        if prm["source"] == "unit":
+            r["unit_value"] = prm["value"]
+        else:
+            r["host_value"], r["host_sigma"] = prm["value"], prm["sigma"]
+        r["unit"] = r["unit"] or prm["unit"]
+    for r in rows.values():
+        u, h = r["unit_value"], r["host_value"]
+        r["difference"] = None if u is None or h is None else h - u
+    return list(rows.values())
+
+
+def _present(request: Request, p: Principal, rec: dict) -> dict:
+    rec = dict(rec)
+    rec["parameter_pairs"] = _pairs(rec["parameters"])
+    rec["recording"] = _recording_info(request, rec)
+    rec["failing"] = [m["name"] for m in rec["measurements"] if m["outcome"] == "FAIL"]
+    if not allowed(p.role, "audit.read"):
+        rec.pop("audit", None)  # the audit trail is for roles with audit.read
+    return rec
+
+
+@router.get("/units/{serial}", summary="A unit's whole history: every attempt, dispositions, its status",
+            responses=_404)
+def unit_history(serial: Serial, request: Request, p: Reader) -> dict[str, Any]:
+    store = request.app.state.store
+    with store.engine.connect() as conn:
+        attempts = q.runs_by_serial(conn, serial)
+    if not attempts:
+        raise HTTPException(404, f"no records for serial {serial}")
+    status = store.unit_status(serial)
+    disps = sorted((d for a in attempts for d in a["dispositions"]), key=lambda d: d["at"])
+    return {"serial": serial, "product": attempts[-1]["product"], "status": status.model_dump(mode="json"),
+            "attempts": [_present(request, p, a) for a in attempts], "dispositions": disps,
+            "can_dispose": allowed(p.role, "disposition.add")}
+
+
+def _record(request: Request, run_id: uuid.UUID) -> dict:
+    with request.app.state.store.engine.connect() as conn:
+        row = wq.run_row(conn, run_id)
+        if row is None:
+            raise HTTPException(404, f"no run {run_id}")
+        return q.complete_record(conn, row)
+
+
+@router.get("/runs/{run_id}", summary="One run's complete record", responses=_404)
+def run_record(run_id: uuid.UUID, request: Request, p: Reader) -> dict[str, Any]:
+    rec = _present(request, p, _record(request, run_id))
+    rec["can_dispose"] = allowed(p.role, "disposition.add")
+    return rec
+
+
+@router.get("/runs/{run_id}/plots", summary="Plot data from the run's recording, for this run's unit",
+            responses=_404)
+def run_plots(run_id: uuid.UUID, request: Request, p: Reader) -> dict[str, Any]:
+    rec = _record(request, run_id)
+    path = resolve_recording(request, rec["artifacts"]["mcap"]["path"])
+    data = _PLOTS.get(path, rec["serial"])
+    return {"run_id": str(run_id), **data}
+
+
+@router.get("/runs/{run_id}/recording", summary="Download the run's MCAP recording", response_class=FileResponse,
+            responses={**_404, 403: {"description": "the stored path is outside the recordings roots"},
+                       409: {"description": "the file on disk is not the size the record says"}})
+def run_recording(run_id: uuid.UUID, request: Request, p: Reader) -> FileResponse:
+    rec = _record(request, run_id)
+    art = rec["artifacts"]["mcap"]
+    path = resolve_recording(request, art["path"])
+    if art["size"] is not None and path.stat().st_size != art["size"]:
+        raise HTTPException(409, f"{path.name} is {path.stat().st_size} bytes but the record says {art['size']}: "
+                                 "it is not the file the run wrote")
+    headers = {"X-Recording-SHA256": art["sha256"]} if art["sha256"] else {}
+    return FileResponse(path, media_type="application/octet-stream", filename=path.name, headers=headers)
+
+
+# -- dispositions -----------------------------------------------------------------------------------------
+
+class DispositionIn(BaseModel):
+    # extra="forbid": an `actor` (or anything else) in the body is refused, not silently dropped
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["override", "retest", "scrap", "correction"]
+    justification: str = Field(min_length=3, max_length=4000)
+    new_outcome: RunOutcome | None = Field(None, description="overrides only: the run's outcome from now on")
+    details: dict[str, Any] | None = Field(None, description="corrections only: field -> corrected value")
+
+
+@router.post("/runs/{run_id}/dispositions", status_code=201, summary="Append a disposition to a run",
+             responses={**_404, 403: {"description": "the role may not dispose"}})
+def add_disposition(run_id: uuid.UUID, body: DispositionIn, request: Request,
+                    p: Disposer) -> dict[str, Any]:
+    store = request.app.state.store
+    try:
+        d = store.add_disposition(run_id, body.kind, p.username, body.justification, body.new_outcome,
+                                  body.details)
+    except KeyError as exc:
+        raise HTTPException(404, f"no run {run_id}") from exc
+    except PermissionError as exc:
+        raise HTTPException(403, str(exc)) from exc
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from exc
+    return {"disposition": d.model_dump(mode="json"), "status": store.unit_status(d.serial).model_dump(mode="json")}
+
+
+# -- audit and chain --------------------------------------------------------------------------------------
+
+@router.get("/audit", summary="The audit trail, newest first")
+def audit(request: Request, p: Auditor,
+          target_table: Annotated[str | None, Query(pattern=r"^[a-z_]{1,64}$")] = None,
+          target_id: Annotated[str | None, Query(min_length=1, max_length=64)] = None,
+          actor: Name64 = None, action: Annotated[str | None, Query(min_length=1, max_length=64,
+                                                                    description="actions beginning with this")] = None,
+          since: Since = None, until: Until = None,
+          before_seq: Annotated[int | None, Query(ge=1, description="older than this seq (next page)")] = None,
+          limit: Annotated[int, Query(ge=1, le=500)] = 100) -> dict[str, Any]:
+    run_filter(since=since, until=until)  # validates the window
+    with request.app.state.store.engine.connect() as conn:
+        events = wq.audit_trail(conn, target_table=target_table, target_id=target_id, actor=actor,
+                                action_prefix=action, since=utc(since), until=utc(until), before_seq=before_seq,
+                                limit=limit)
+    nxt = events[-1]["seq"] if len(events) == limit else None
+    return {"events": events, "next_before_seq": nxt}
+
+
+@router.get("/chain/head", summary="The hash chain's current head (keep it outside the database)")
+def chain_head(request: Request, p: Auditor) -> dict[str, Any]:
+    head = request.app.state.store.chain_head()
+    return {"head": None if head is None else f"{head.seq}:{head.row_hash}",
+            **(head.model_dump() if head else {"seq": 0, "row_hash": None})}
+
+
+@router.get("/chain/verify", summary="Walk the hash chain and name the first row that is not as written")
+def chain_verify(request: Request, p: Auditor,
+                 expect_head: Annotated[str | None, Query(pattern=r"^\d+:[0-9a-f]{64}$",
+                                                          description="a head exported earlier, SEQ:SHA256")] = None
+                 ) -> dict[str, Any]:
+    res = request.app.state.store.verify(expect_head)
+    prob = res.problem
+    return {"ok": res.ok, "rows": res.rows, "runs": res.runs, "audit_events": res.audit_events,
+            "head": None if res.head is None else f"{res.head.seq}:{res.head.row_hash}",
+            "problem": None if prob is None else {"kind": prob.kind, "table": prob.table, "seq": prob.seq,
+                                                  "row_id": prob.row_id, "detail": prob.detail, "text": str(prob)},
+            "notes": res.notes}
+
+
+# -- exports ----------------------------------------------------------------------------------------------
+
+class _QueueWriter:
+    """A file-like object for db.export that hands chunks of ~64 KiB to the response through a bounded queue,
+    so the export streams in constant memory; `stop` (the client went away) ends the export."""
+
+    def __init__(self, q: queue.Queue, stop: threading.Event) -> None:
+        self.q, self.stop, self.buf, self.size = q, stop, [], 0
+
+    def write(self, s: str) -> int:
+        self.buf.append(s)
+        self.size += len(s)
+        if self.size >= 1 << 16:
+            self.flush()
+        return len(s)
+
+    def flush(self) -> None:
+        if self.buf:
+            self._put("".join(self.buf))
+            self.buf, self.size = [], 0
+
+    def _put(self, item) -> None:
+        while True:
+            if self.stop.is_set():
+                raise _Cancelled
+            try:
+                self.q.put(item, timeout=0.5)
+                return
+            except queue.Full:
+                continue
+
+
+class _Cancelled(Exception):
+    pass
+
+
+def _streamed(store, fn):
+    """Run `fn(conn, out)` in a thread; yield what it writes."""
+    q_: queue.Queue = queue.Queue(maxsize=16)
+    stop = threading.Event()
+    out = _QueueWriter(q_, stop)
+    done = object()
+
+    def produce():
+        try:
+            with store.engine.connect() as conn:
+                fn(conn, out)
+            out.flush()
+            out._put(done)
+        except _Cancelled:
+            pass
+        except Exception as exc:  # handed to the response, which ends the body early
+            with contextlib.suppress(_Cancelled):
+                out._put(exc)
+
+    def gen():
+        t = threading.Thread(target=produce, name="export", daemon=True)
+        t.start()
+        try:
+            while True:
+                item = q_.get()
+                if item is done:
+                    return
+                if isinstance(item, Exception):
+                    raise item
+                yield item
+        finally:
+            stop.set()
+
+    return gen()
+
+
+def _export_name(ext: str) -> str:
+    return f"nt-ars-runs-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.{ext}"
+
+
+@router.get("/export.csv", summary="Export matching runs as CSV (one row per run), streamed",
+            response_class=StreamingResponse)
+def export_csv(request: Request, p: Reader, serial: SerialPrefix = None,
+               outcome: RunOutcome | None = None, station: Name64 = None, recipe: Name64 = None,
+               since: Since = None, until: Until = None) -> StreamingResponse:
+    f = run_filter(serial, outcome, station, recipe, since, until)
+    body = _streamed(request.app.state.store, lambda conn, out: db_export.export_csv(conn, f, out))
+    return StreamingResponse(body, media_type="text/csv; charset=utf-8",
+                             headers={"Content-Disposition": f'attachment; filename="{_export_name("csv")}"'})
+
+
+@router.get("/export.json", summary="Export matching runs' complete records as JSON, streamed",
+            response_class=StreamingResponse)
+def export_json(request: Request, p: Reader, serial: SerialPrefix = None,
+                outcome: RunOutcome | None = None, station: Name64 = None, recipe: Name64 = None,
+                since: Since = None, until: Until = None) -> StreamingResponse:
+    f = run_filter(serial, outcome, station, recipe, since, until)
+    store = request.app.state.store
+    head = store.chain_head()
+    head_d = None if head is None else {"seq": head.seq, "row_hash": head.row_hash}
+    body = _streamed(store, lambda conn, out: db_export.export_json(conn, f, out, head=head_d))
+    return StreamingResponse(body, media_type="application/json",
+                             headers={"Content-Disposition": f'attachment; filename="{_export_name("json")}"'})
