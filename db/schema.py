@@ -183,3 +183,40 @@ forward_state = sa.Table(
     sa.Column("last_error", sa.Text),
     sa.Column("last_error_at", UTCDateTime),
 )
+
+# The line's batch queue (kept in the central database so any station may take the next plate and a
+# restarted dashboard forgets nothing). Work state, not records: rows change state, so no triggers here.
+batches = sa.Table(
+    "batches",
+    metadata,
+    sa.Column("batch_id", sa.Uuid, primary_key=True),
+    sa.Column("created_at", UTCDateTime, nullable=False),
+    sa.Column("created_by", sa.String(64), nullable=False),
+    sa.Column("note", sa.String(500), nullable=False),
+    sa.Column("total", sa.Integer, nullable=False),
+)
+
+batch_items = sa.Table(
+    "batch_items",
+    metadata,
+    sa.Column("item_id", sa.BigInteger().with_variant(sa.Integer, "sqlite"), primary_key=True, autoincrement=True),
+    sa.Column("batch_id", sa.Uuid, sa.ForeignKey("batches.batch_id"), nullable=False),
+    sa.Column("position", sa.Integer, nullable=False),
+    sa.Column("serial", sa.String(64), nullable=False),
+    sa.Column("state", sa.String(16), nullable=False),
+    sa.Column("station", sa.String(64)),
+    sa.Column("bay", sa.String(64)),
+    sa.Column("command_id", sa.String(64)),
+    sa.Column("acked", sa.Boolean, nullable=False, default=False),
+    sa.Column("assigned_at", UTCDateTime),
+    sa.Column("finished_at", UTCDateTime),
+    sa.Column("outcome", sa.String(16)),
+    sa.Column("run_id", sa.String(64)),
+    sa.Column("tries", sa.Integer, nullable=False, default=0),
+    sa.Column("message", sa.String(500)),
+    sa.CheckConstraint("state IN ('queued','assigned','done','refused','cancelled')", name="ck_batch_items_state"),
+    sa.Index("ix_batch_items_state", "state", "item_id"),
+    sa.Index("ix_batch_items_batch", "batch_id"),
+    sa.Index("ix_batch_items_command", "command_id"),
+    sa.Index("ix_batch_items_serial", "serial"),
+)
