@@ -52,3 +52,64 @@ def live_dashboard(store, hub=None, **cfg):
     app = create_app(WebConfig(db_url="(given)", **cfg), store, hub=hub, passwords=FAST_PASSWORDS)
     with serve(app) as base:
         yield base, app
+
+
+# --- the app's API routes, for the generic permission, CSRF and schema tests --------------------------------
+
+API_PREFIX = "/api/v1"
+# the only API routes anyone may call without a permission: logging in, out, and asking who one is
+PUBLIC_API = {("POST", "/api/v1/session"), ("DELETE", "/api/v1/session"), ("GET", "/api/v1/session")}
+UNSAFE_METHODS = ("POST", "PUT", "PATCH", "DELETE")
+
+
+def route_permissions(route) -> set[str]:
+    """The permissions a route's `require` dependencies name, found through nested dependencies too."""
+    found: set[str] = set()
+    stack = list(route.dependant.dependencies)
+    while stack:
+        dep = stack.pop()
+        perm = getattr(dep.call, "permission", None)
+        if perm is not None:
+            found.add(perm)
+        stack.extend(dep.dependencies)
+    return found
+
+
+def flat_routes(app) -> list[tuple[object, object]]:
+    """(effective route, original route) for every route of the app. FastAPI >= 0.16x keeps included routers
+    as nested objects in `app.routes`; its `iter_route_contexts` yields each route with the prefix and the
+    router's dependencies applied, which is what a request meets."""
+    try:
+        from fastapi.routing import iter_route_contexts
+    except ImportError:  # older FastAPI: app.routes is already flat
+        return [(r, r) for r in app.routes]
+    return [(ctx, ctx.original_route) for ctx in iter_route_contexts(app.routes)]
+
+
+def api_operations(app) -> list[tuple[str, str, object]]:
+    """(method, path, route) for every HTTP operation under /api/v1, in a stable order."""
+    from fastapi.routing import APIRoute
+
+    ops = [(m, r.path, r) for r, original in flat_routes(app)
+           if isinstance(original, APIRoute) and (r.path or "").startswith(API_PREFIX)
+           for m in sorted(set(r.methods or ()) - {"HEAD", "OPTIONS"})]
+    return sorted(ops, key=lambda o: (o[1], o[0]))
+
+
+def sample_url(route) -> str:
+    """The route's path with every parameter filled by a value no real object has: the request reaches the
+    route's dependencies (where the permission is checked) and then fails validation or finds nothing."""
+    path = route.path
+    for p in route.dependant.path_params:
+        path = path.replace("{" + p.name + ":path}", "zz-matrix").replace("{" + p.name + "}", "zz-matrix")
+    return path
+
+
+def probe(client, method: str, url: str, **kw) -> tuple[int, str]:
+    """Send one request and return (status, start of body) without waiting for a streaming body to end
+    (an event stream never does)."""
+    with client.stream(method, url, **kw) as r:
+        body = b""
+        if r.headers.get("content-type", "").startswith("application/json"):
+            body = r.read()[:500]
+        return r.status_code, body.decode("utf-8", "replace")
