@@ -79,6 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_records_parser(sub)
     add_serve_parser(sub)
+    from station.demo import add_demo_parser
+    from station.web_cli import add_web_parsers
+
+    add_demo_parser(sub)
+    add_web_parsers(sub)
     return p
 
 

@@ -1,0 +1,48 @@
+"""`station web`: the line's dashboard on its own (for a line of several station processes), and the
+`station users` commands that manage its users."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+
+def add_web_parsers(sub) -> None:
+    w = sub.add_parser("web", help="run the line's dashboard and HTTP API")
+    w.add_argument("--db", default=None, help="records store URL (default $STATION_DB, else SQLite in ./var)")
+    w.add_argument("--host", default=os.environ.get("NTARS_WEB_HOST", "127.0.0.1"))
+    w.add_argument("--port", type=int, default=int(os.environ.get("NTARS_WEB_PORT", "8080")))
+    w.add_argument("--recordings", action="append", default=[], metavar="DIR",
+                   help="a directory recordings may be served from (the stations' data dirs); repeatable")
+    w.add_argument("--offline-after", type=float, default=3.0, help="seconds of silence before a station is offline")
+    w.add_argument("--secure-cookies", action="store_true", help="behind TLS: cookies only over HTTPS")
+    w.set_defaults(func=web_command)
+    from web.users_cli import add_users_parser
+
+    add_users_parser(sub)
+
+
+def web_command(args) -> int:
+    import uvicorn
+
+    from db.engine import default_url
+    from db.store import RecordStore
+    from web.app import create_app
+    from web.config import WebConfig
+
+    url = args.db or default_url()
+    try:
+        store = RecordStore(url)
+    except Exception as exc:
+        print(f"station: cannot open the records store {url}: {exc}", file=sys.stderr)
+        return 1
+    cfg = WebConfig(db_url=url, host=args.host, port=args.port, offline_after_s=args.offline_after,
+                    secure_cookies=args.secure_cookies,
+                    recordings_roots=[Path(p) for p in args.recordings] or [Path("var")])
+    app = create_app(cfg, store)
+    try:
+        uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+    finally:
+        store.close()
+    return 0
