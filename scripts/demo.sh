@@ -1,12 +1,8 @@
 #!/usr/bin/env bash
-# Install, then the demo: calibrate a plate of 8 simulated units (a bay on Modbus TCP and 8 ptys) with the
-# standard recipe, store the records in SQLite under ./var, and show them.
+# Install, then the demo: a simulated bay of 8 units, the station service, the SQLite store under
+# ./var/demo and the dashboard on http://127.0.0.1:8080, calibrating batch after batch (Ctrl-C stops it).
+# It prints the demo users' passwords. SPEED=10 makes the simulated fixture ten times faster than real time.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
-SPEED=${SPEED:-5}
-SEED=${SEED:-$(( $(date +%s) % 1000 ))}
-.venv/bin/station run --recipe recipes/nt-ars-standard.toml --sim 8 --speed "$SPEED" --seed "$SEED" \
-  --defect 8=noisy "$@" || true   # slot 8 is a bad unit on purpose: the demo shows a FAIL too
-.venv/bin/station records verify
-.venv/bin/station records show "NTA$(printf %03d "$SEED")0001"
+exec .venv/bin/station demo --speed "${SPEED:-5}" "$@"

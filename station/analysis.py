@@ -286,8 +286,10 @@ def _verify(rec: UnitRecording, st: _Stream, jd: _Judge, notes: list[str]) -> No
 def _health(rec: UnitRecording, st: _Stream, static: dict, jd: _Judge) -> None:
     caps = [c for c in static.values() if c.t.size > 10]
     if caps:
-        na = np.median([calib.noise_density(c.accel, c.t) for c in caps], axis=0)
-        ng = np.median([calib.noise_density(c.gyro, c.t) for c in caps], axis=0)
+        # the stream picks records out of the unit's 500 Hz ticks without averaging (protocol section 7),
+        # so at any stream rate the noise keeps the 500 Hz bandwidth
+        na = np.median([calib.noise_density(c.accel, c.t, TICK_HZ) for c in caps], axis=0)
+        ng = np.median([calib.noise_density(c.gyro, c.t, TICK_HZ) for c in caps], axis=0)
         jd("noise.accel", float(na.max() * 1e6), "ug/sqrtHz")
         jd("noise.gyro", float(ng.max()), "deg/s/sqrtHz")
     link = rec.link or {}

@@ -58,13 +58,16 @@ def mean_estimate(values: np.ndarray, autocorr: bool = True) -> tuple[Estimate, 
     return Estimate(x.mean(axis=0), std / np.sqrt(n) * infl), std, infl
 
 
-def noise_density(values: np.ndarray, t: np.ndarray) -> np.ndarray:
+def noise_density(values: np.ndarray, t: np.ndarray, source_rate_hz: float | None = None) -> np.ndarray:
     """White-noise density per column, units/sqrt(Hz): std / sqrt(fs / 2) (one-sided PSD, band 0..fs/2).
 
+    `source_rate_hz`: the rate the values were sampled at before being picked out (decimated without
+    averaging), which sets their noise bandwidth; by default the rate of `t`.
     Only meaningful on a static capture; the mean is removed, a linear drift is not.
     """
     x = np.asarray(values, dtype=float)
-    return x.std(axis=0, ddof=1) / np.sqrt(sample_rate(t) / 2.0)
+    fs = source_rate_hz if source_rate_hz is not None else sample_rate(t)
+    return x.std(axis=0, ddof=1) / np.sqrt(fs / 2.0)
 
 
 def _quarter_check(
