@@ -10,6 +10,9 @@ from station.engine.plan import Limit, Plan
 from .errors import RecipeError
 from .loader import load_recipe
 from .measurements import expected_measurements, resolve_limits
+from .motion import MotionProfile, NoRoute
+from .optimise import optimise_steps
+from .predict import optimiser_cost
 from .sequence import MANUAL_ORDER, Sequencer
 
 __all__ = ["CAPTURE_SECONDS", "MANUAL_ORDER", "compile_recipe"]
@@ -17,13 +20,21 @@ __all__ = ["CAPTURE_SECONDS", "MANUAL_ORDER", "compile_recipe"]
 CAPTURE_SECONDS = 2.0  # the unit's own capture: 1000 samples in 2 s
 
 
-def compile_recipe(path: str | Path) -> tuple[Plan, list[str]]:
-    """The plan of the recipe at `path` and warnings (things that run but are probably not meant)."""
+def compile_recipe(path: str | Path, motion_profile: MotionProfile | None = None) -> tuple[Plan, list[str]]:
+    """The plan of the recipe at `path` and warnings (things that run but are probably not meant).
+    With `[motion] optimise` (the default) the plan is the motion optimiser's, for `motion_profile`'s gimbal."""
     rf, sha = load_recipe(path)
-    c = Sequencer(str(path), rf)
-    for i, step in enumerate(rf.steps):
-        c.step(i, step)
-    c.finish()
+    c = _sequence(str(path), rf, rf.steps)  # the recipe as written: its errors name its own steps
+    if rf.motion.optimise:
+        try:
+            steps = optimise_steps(rf, optimiser_cost(motion_profile))
+        except NoRoute as e:
+            c.warnings.append(f"motion: not optimised ({e}); the steps run as written")
+        else:
+            try:
+                c = _sequence(str(path), rf, steps)
+            except RecipeError as e:  # the optimiser broke a rule the recipe kept: a bug, never run it
+                raise RuntimeError(f"the motion optimiser produced an invalid plan for {path}: {e}") from e
     given = {k: Limit(v.low, v.high, v.unit) for k, v in rf.limits.items()}
     limits, errors, warnings = resolve_limits(given, expected_measurements(c.out, c.cal > 0))
     if errors:
@@ -43,6 +54,16 @@ def compile_recipe(path: str | Path) -> tuple[Plan, list[str]]:
             "description": rf.recipe.description,
             "agreement_k": rf.checks.agreement_k,
             "command_timeout_s": rf.checks.command_timeout_s,
+            "motion_optimise": rf.motion.optimise,
+            "mirror_poses": rf.motion.mirror_poses,  # the bound (predict.least_motion) uses the same poses
         },
     )
     return plan, c.warnings + warnings
+
+
+def _sequence(file: str, rf, steps) -> Sequencer:
+    c = Sequencer(file, rf)
+    for i, step in enumerate(steps):
+        c.step(i, step)
+    c.finish()
+    return c

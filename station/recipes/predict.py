@@ -19,7 +19,8 @@ from station.engine.plan import (
     VerifyTurn,
 )
 
-from .motion import DEFAULT_PROFILE, MotionProfile, axis_time
+from .motion import DEFAULT_PROFILE, MotionProfile, NoRoute, RouteCost, axis_time, solve
+from .schema import MAX_TURN_VELOCITY_DPS
 
 # Fixed cost of each command beyond its capture or motion, in seconds. Estimates, to be replaced by measured
 # values from the records store once the station has run: a gimbal command is one Modbus write per axis plus a
@@ -41,6 +42,11 @@ OVERHEAD_S: dict[type, float] = {
 START_POSE = (0.0, 0.0)  # the engine starts a run from the park pose (level)
 
 
+def optimiser_cost(profile: MotionProfile | None = None) -> RouteCost:
+    """What the motion optimiser minimises: the motion, settling and command overhead this module predicts."""
+    return RouteCost(profile or DEFAULT_PROFILE, move_extra=OVERHEAD_S[Move], turn_extra=OVERHEAD_S[Turn])
+
+
 @dataclass(frozen=True)
 class Prediction:
     total: float
@@ -48,7 +54,8 @@ class Prediction:
     motion: float  # trapezoids at each step's velocity/accel (a move takes its slower axis)
     settling: float
     overhead: float  # fixed per-command costs (OVERHEAD_S)
-    lower_bound: float  # captures + the same path at the gimbal's maximum velocity/accel, no settle
+    lower_bound: float  # captures + least_motion
+    least_motion: float  # the least motion the poses need: best order/poses/directions at the maxima, no settle
     step_seconds: tuple[float, ...]  # one per plan step, in order
 
     def as_dict(self) -> dict:
@@ -59,6 +66,7 @@ class Prediction:
             "settling_s": self.settling,
             "overhead_s": self.overhead,
             "lower_bound_s": self.lower_bound,
+            "least_motion_s": self.least_motion,
             "step_s": list(self.step_seconds),
         }
 
@@ -66,26 +74,53 @@ class Prediction:
 def predict(plan: Plan, motion_profile: MotionProfile | None = None) -> Prediction:
     prof = motion_profile or DEFAULT_PROFILE
     pos = list(START_POSE)
-    captures = motion = fastest = settling = overhead = 0.0
+    captures = motion = settling = overhead = 0.0
     per_step: list[float] = []
     for step in plan.steps:
-        cap, mot, fast = _capture(step, plan), 0.0, 0.0
+        cap, mot = _capture(step, plan), 0.0
         if isinstance(step, Move | Turn):
-            mot, fast, pos = _motion(step, pos, prof)
+            mot, _, pos = _motion(step, pos, prof)
         settle = step.seconds if isinstance(step, Settle) else 0.0
         extra = OVERHEAD_S[type(step)]
-        captures, motion, fastest = captures + cap, motion + mot, fastest + fast
+        captures, motion = captures + cap, motion + mot
         settling, overhead = settling + settle, overhead + extra
         per_step.append(cap + mot + settle + extra)
+    least = least_motion(plan, prof)
     return Prediction(
         total=captures + motion + settling + overhead,
         captures=captures,
         motion=motion,
         settling=settling,
         overhead=overhead,
-        lower_bound=captures + fastest,
+        lower_bound=captures + least,
+        least_motion=least,
         step_seconds=tuple(per_step),
     )
+
+
+def least_motion(plan: Plan, motion_profile: MotionProfile | None = None) -> float:
+    """Seconds of motion no route through this plan's captures can beat on this gimbal: the optimum over every
+    order of the free groups, every equivalent pose and every turn direction (each on its own: no alternation),
+    with every move and turn at the axes' maxima (a turn also within the gyro's range) and no settle or command
+    cost. Falls back to the plan's own path at the maxima if the route problem has no solution."""
+    from .optimise import plan_segments  # optimise imports the plan's step types too; keep the import local
+
+    prof = motion_profile or DEFAULT_PROFILE
+    cost = RouteCost(prof, at_max=True, turn_velocity_cap=MAX_TURN_VELOCITY_DPS)
+    try:
+        return solve(plan_segments(plan, bool(plan.settings.get("mirror_poses", False))), cost,
+                     start=START_POSE, alternate=False).seconds
+    except NoRoute:
+        return _fastest(plan, prof)
+
+
+def _fastest(plan: Plan, prof: MotionProfile) -> float:
+    pos, total = list(START_POSE), 0.0
+    for step in plan.steps:
+        if isinstance(step, Move | Turn):
+            _, fast, pos = _motion(step, pos, prof)
+            total += fast
+    return total
 
 
 def _capture(step: Step, plan: Plan) -> float:

@@ -68,6 +68,11 @@ class MotionSection(Strict):
     turn_velocity: TurnVelocity
     turn_accel: Accel | None = None  # default: accel
     settle: SettleSeconds
+    # the motion optimiser (optimise.py): reorder the free captures, pick equivalent poses and turn directions
+    optimise: bool = True
+    # also let it use poses that differ by a rotation about the vertical: the same gravity on an ideal fixture,
+    # not on one with a level error (docs/recipes.md, "Motion optimisation"), so off unless asked for
+    mirror_poses: bool = False
 
 
 class StreamSection(Strict):

@@ -93,9 +93,16 @@ def test_predicted_duration_is_plausible(compiled):
     plan, _ = compiled
     p = predict(plan)
     steps = list(plan.steps)
-    # the first pass-1 move to -z: outer 0 -> 180 as above, plus the fixed command cost
-    i = next(k for k, s in enumerate(steps) if isinstance(s, Move) and s.outer == 180.0)
-    assert p.step_seconds[i] == pytest.approx(1.5 + OVERHEAD_S[Move])
+    # every move: its longer axis' trapezoid (the plan's velocities are the gimbal's maxima) plus the command cost
+    pos, moves = (0.0, 0.0), 0
+    for k, s in enumerate(steps):
+        if isinstance(s, Move):
+            d = max(abs(s.outer - pos[0]), abs(s.inner - pos[1]))
+            assert p.step_seconds[k] == pytest.approx(trapezoid_time(d, 180.0, 360.0) + OVERHEAD_S[Move])
+            pos, moves = (s.outer, s.inner), moves + 1
+        elif isinstance(s, Turn):
+            pos = (pos[0] + s.degrees, pos[1]) if s.axis == "x" else (pos[0], pos[1] + s.degrees)
+    assert moves >= 10
     # a calibration turn: 360° at 120 °/s, 360 °/s² = 3 s cruise-equivalent + 1/3 s
     j = next(k for k, s in enumerate(steps) if isinstance(s, Turn))
     assert p.step_seconds[j] == pytest.approx(360 / 120 + 120 / 360 + OVERHEAD_S[Turn])
