@@ -58,3 +58,48 @@ async function boot(active) {
 }
 
 function fmtTime(ts) { return ts ? new Date(typeof ts === "number" ? ts * 1000 : ts).toLocaleString() : ""; }
+
+// ---- the line's live picture, shared by the line and operator screens ----------------------------------------
+
+// Bay states as shape + word (never colour alone); `abnormal` ones get the alarm or warning colour in CSS.
+const STATE_VIEW = {
+  idle: ["\u25CB", "Idle"], loading: ["\u22EF", "Loading"], running: ["\u25B6", "Running"], paused: ["\u275A\u275A", "Paused"],
+  stopping: ["\u25A0", "Stopping"], faulted: ["\u25C6", "Faulted"], offline: ["\u26A0", "Offline"],
+};
+function stateBadge(state) {
+  const [shape, word] = STATE_VIEW[state] || ["?", state];
+  return el("span", { class: `state state-${state}`, "data-state": state }, el("span", { class: "shape", "aria-hidden": "true" }, shape), " ", word);
+}
+
+// Slot outcomes: PASS plain; the others in the alarm colour with a symbol and the word.
+const OUTCOME_SYMBOL = { PASS: "\u2714", FAIL: "\u2716", ERROR: "\u26A0", ABORTED: "\u25A0", INTERRUPTED: "\u25A0" };
+function outcomeBadge(outcome) {
+  if (!outcome) return el("span", { class: "outcome outcome-pending" }, "\u2026");
+  return el("span", { class: `outcome outcome-${outcome}`, "data-outcome": outcome },
+    el("span", { class: "shape", "aria-hidden": "true" }, OUTCOME_SYMBOL[outcome] || "?"), " ", outcome);
+}
+
+function fmtDuration(s) {
+  if (s === null || s === undefined) return "\u2013";
+  s = Math.max(0, Math.round(s));
+  const h = Math.floor(s / 3600), m = Math.floor((s % 3600) / 60), sec = s % 60;
+  return (h ? `${h}:${String(m).padStart(2, "0")}` : `${m}`) + `:${String(sec).padStart(2, "0")}`;
+}
+function fmtPercent(x, digits = 1) { return x === null || x === undefined ? "\u2013" : `${(100 * x).toFixed(digits)} %`; }
+
+// Subscribe to /api/v1/line/stream: onView(view) on every snapshot, onLive(bool) when the link comes and goes.
+// EventSource reconnects by itself after an error; a closed one (e.g. the session ended: 401) is reopened after
+// the API has had a chance to send the browser to the login page.
+function lineStream(onView, onLive) {
+  let es = null;
+  const open = () => {
+    es = new EventSource("/api/v1/line/stream");
+    es.addEventListener("snapshot", e => { onLive && onLive(true); onView(JSON.parse(e.data)); });
+    es.onerror = () => {
+      onLive && onLive(false);
+      if (es.readyState === EventSource.CLOSED) setTimeout(() => api("GET", "/api/v1/session").then(open, open), 2000);
+    };
+  };
+  open();
+  return () => es && es.close();
+}
