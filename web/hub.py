@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import inspect
+import logging
 import threading
 import time
 import uuid
@@ -38,6 +39,7 @@ ALLOWED_IN: dict[str, frozenset[str]] = {
     "reset": frozenset({"faulted"}),
 }
 OPEN = ("queued", "delivered")
+log = logging.getLogger(__name__)
 KEEP_COMMANDS = 2000  # finished commands remembered for GET /commands/{id}
 
 
@@ -103,9 +105,13 @@ class LineHub:
                     c.update(status="delivered", delivered_at=now)
                     out.append(_command(c))
         for dispatch in list(self.dispatchers):
-            got = dispatch(report)
-            if inspect.isawaitable(got):
-                got = await got
+            try:
+                got = dispatch(report)
+                if inspect.isawaitable(got):
+                    got = await got
+            except Exception:  # one broken dispatcher must not cut the station off from its commands
+                log.exception("line hub: dispatcher %r failed on %s's report", dispatch, report.station)
+                continue
             for cmd in got or ():
                 with self._lock:
                     self._track(report.station, cmd, status="delivered", delivered_at=now)

@@ -172,6 +172,48 @@ def test_report_answer_round_trip(line):
     assert view["summary"]["units"] == 0 and view["summary"]["first_pass_yield"] is None
 
 
+def test_summary_counts_todays_units_first_pass_yield_and_units_per_hour(line):
+    from datetime import UTC, datetime, timedelta
+
+    from tests.db.helpers import make_record
+
+    base, app, _st = line
+    store = app.state.store
+    now = datetime.now(UTC)
+    for serial, outcome, ago_min in (("NTA-1", "PASS", 5), ("NTA-2", "FAIL", 10), ("NTA-3", "PASS", 90)):
+        store.write_run(make_record(serial, outcome, started_at=now - timedelta(minutes=ago_min),
+                                    ended_at=now - timedelta(minutes=ago_min - 1)))
+    store.write_run(make_record("NTA-2", "PASS", attempt=2, started_at=now - timedelta(minutes=2),
+                                ended_at=now - timedelta(minutes=1)))
+    store.write_run(make_record("NTA-OLD", "PASS", started_at=now - timedelta(days=2),
+                                ended_at=now - timedelta(days=2)))
+    s = login(base, "olga").get("/api/v1/line").json()["summary"]
+    local_midnight = datetime.now().astimezone().replace(hour=0, minute=0, second=0, microsecond=0)
+    today = [m for m in (5, 10, 90, 2) if now - timedelta(minutes=m) >= local_midnight]
+    if len(today) == 4:  # not just after midnight, when some of these belong to yesterday
+        assert (s["units"], s["runs"], s["first_pass"]) == (3, 4, 2)
+        assert s["first_pass_yield"] == pytest.approx(2 / 3)
+    assert s["units_per_hour"] == 3  # the runs of the last 60 minutes, every attempt
+    # cached for a moment, then fresh
+    store.write_run(make_record("NTA-4", "PASS", started_at=now, ended_at=now))
+    assert login(base, "olga").get("/api/v1/line").json()["summary"]["units_per_hour"] == 3
+    time.sleep(app.state.hub.summary_ttl_s)
+    assert login(base, "olga").get("/api/v1/line").json()["summary"]["units_per_hour"] == 4
+
+
+def test_a_broken_dispatcher_does_not_cut_the_station_off(line):
+    base, app, st = line
+    st.report()
+
+    def broken(report):
+        raise RuntimeError("queue down")
+
+    app.state.hub.dispatchers.append(broken)
+    olga = login(base, "olga")
+    c = olga.post("/api/v1/stations/st1/bays/A/commands", json={"type": "start", "serials": ["SN-1"]}).json()
+    assert [x["id"] for x in st.report()] == [c["id"]]
+
+
 def test_report_needs_the_permission_and_a_matching_station(line):
     base, app, st = line
     body = st.body()

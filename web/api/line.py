@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import time
 from typing import Literal
 
@@ -16,6 +17,7 @@ from web.line_models import BayState, BayStatus, CommandType
 from web.permissions import allowed
 from web.security import Principal, require
 
+log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api/v1", tags=["line"])
 LINE_READ = require("line.read")  # module-level: one dependency object for every route
 KEEPALIVE_S = 15.0  # a comment line this often keeps proxies and the browser from dropping an idle stream
@@ -85,13 +87,20 @@ class LineView(BaseModel):
     time: float
     offline_after_s: float
     stations: list[StationView]
-    summary: Summary
+    summary: Summary | None  # None when the records store could not be read (see summary_error)
+    summary_error: str | None = None
     serial_pattern: str  # the records store's pattern (a full match); screens check scans against it
 
 
 def _line(request: Request) -> dict:
     st = request.app.state
-    return {**st.hub.snapshot(), "summary": st.hub.summary(st.store), "serial_pattern": st.store.policy.serial_pattern}
+    try:
+        summary, error = st.hub.summary(st.store), None
+    except Exception as exc:  # the line's status must show even when the records store does not answer
+        log.warning("line summary unavailable: %s", exc)
+        summary, error = None, f"{type(exc).__name__}: {exc}"[:300]
+    return {**st.hub.snapshot(), "summary": summary, "summary_error": error,
+            "serial_pattern": st.store.policy.serial_pattern}
 
 
 @router.get("/line", response_model=LineView, summary="Every station and bay, and today's figures")

@@ -46,10 +46,11 @@ function stationPanel(st) {
 }
 
 function render(view) {
-  const s = view.summary;
-  document.getElementById("units").textContent = s.units;
+  const s = view.summary || {};  // null while the records store does not answer
+  document.getElementById("units").textContent = s.units ?? "\u2013";
   document.getElementById("fpy").textContent = fmtPercent(s.first_pass_yield);
-  document.getElementById("uph").textContent = s.units_per_hour;
+  document.getElementById("uph").textContent = s.units_per_hour ?? "\u2013";
+  document.getElementById("summary").title = view.summary_error || "";
   document.getElementById("stations").replaceChildren(...view.stations.map(stationPanel));
   document.getElementById("none").hidden = view.stations.length > 0;
   document.body.dataset.version = view.version;
