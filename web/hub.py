@@ -104,11 +104,16 @@ class LineHub:
                 if c["station"] == report.station and c["status"] == "queued":
                     c.update(status="delivered", delivered_at=now)
                     out.append(_command(c))
+            # a bay with a start already in flight is not idle for the dispatchers, or it would get two plates
+            busy = {c["bay"] for c in self.commands.values()
+                    if c["station"] == report.station and c["type"] == "start" and c["status"] in OPEN}
         for dispatch in list(self.dispatchers):
+            view = _masked(report, busy)
             try:
-                got = dispatch(report)
-                if inspect.isawaitable(got):
-                    got = await got
+                if inspect.iscoroutinefunction(dispatch) or inspect.iscoroutinefunction(type(dispatch).__call__):
+                    got = await dispatch(view)
+                else:  # a plain function may query a database: keep it off the event loop
+                    got = await asyncio.to_thread(dispatch, view)
             except Exception:  # one broken dispatcher must not cut the station off from its commands
                 log.exception("line hub: dispatcher %r failed on %s's report", dispatch, report.station)
                 continue
@@ -116,6 +121,8 @@ class LineHub:
                 with self._lock:
                     self._track(report.station, cmd, status="delivered", delivered_at=now)
                 out.append(cmd)
+                if cmd.type == "start":
+                    busy.add(cmd.bay)
         self._expire(now)
         self._changed()
         return ReportAnswer(commands=out)
@@ -347,6 +354,14 @@ class LineHub:
         while True:
             await asyncio.sleep(period_s)
             self.check()
+
+
+def _masked(report: StationReport, busy: set[str]) -> StationReport:
+    """The report as dispatchers see it: an idle bay with a start in flight shows "loading"."""
+    if not any(b.bay in busy and b.state == "idle" for b in report.bays):
+        return report
+    return report.model_copy(update={"bays": [
+        b.model_copy(update={"state": "loading"}) if b.bay in busy and b.state == "idle" else b for b in report.bays]})
 
 
 def _command(c: dict) -> Command:

@@ -314,12 +314,23 @@ def test_dispatchers_add_work_to_the_answer(line):
         return [Command(id=f"b-{len(seen)}", type="start", bay=b.bay, serials=["SN-B1"], batch_id="batch-7")
                 for b in idle]
 
-    app.state.hub.dispatchers.append(batch_queue)
+    async def alarms(report: StationReport) -> list[Command]:  # coroutine dispatchers are awaited
+        return []
+
+    st.report()
+    olga = login(base, "olga")
+    mine = olga.post("/api/v1/stations/st1/bays/A/commands", json={"type": "start", "serials": ["SN-O1"]}).json()
+    app.state.hub.dispatchers += [batch_queue, alarms]
+    # the operator's start is in flight: the batch queue must not give the same bay a second plate
+    assert [c["id"] for c in st.report()] == [mine["id"]]
+    st.set_bay(state="idle")  # that plate is done; this report acknowledges its start
     got = st.report()
-    assert [(c["id"], c["batch_id"], c["serials"]) for c in got] == [("b-1", "batch-7", ["SN-B1"])]
+    assert [(c["id"], c["batch_id"], c["serials"], c["operator"]) for c in got] == [
+        ("b-2", "batch-7", ["SN-B1"], None)]
     assert st.report() == []  # now running: the dispatcher gives nothing
-    c = login(base, "olga").get("/api/v1/commands/b-1").json()
+    c = olga.get("/api/v1/commands/b-2").json()
     assert (c["status"], c["batch_id"]) == ("ok", "batch-7")
+    assert seen == ["st1"] * 3
 
 
 def test_station_goes_offline_after_offline_after_s(line):
@@ -379,6 +390,23 @@ def test_sse_sends_keep_alive_comments(line, monkeypatch):
     sse.next(lambda ev: True)
     _t, comment = sse.comments.get(timeout=3)
     assert comment == ": keep-alive"
+
+
+def test_streams_end_after_their_lifetime_and_on_close(line, monkeypatch):
+    import web.api.line as line_api
+
+    monkeypatch.setattr(line_api, "STREAM_MAX_S", 0.5)
+    base, app, _st = line
+    short = SSE(login(base, "olga"))
+    short.next(lambda ev: True)
+    short._thread.join(3)
+    assert not short._thread.is_alive()  # the server ended it; a browser's EventSource reconnects
+    monkeypatch.setattr(line_api, "STREAM_MAX_S", 60.0)
+    long = SSE(login(base, "olga"))
+    long.next(lambda ev: True)
+    app.state.hub.close()
+    long._thread.join(3)
+    assert not long._thread.is_alive()
 
 
 def test_stream_and_line_need_a_login(line):

@@ -23,7 +23,7 @@ LINE_READ = require("line.read")  # module-level: one dependency object for ever
 KEEPALIVE_S = 15.0  # a comment line this often keeps proxies and the browser from dropping an idle stream
 # A stream ends after this long and the browser's EventSource reconnects (after RETRY_MS): it bounds how long a
 # forgotten stream can hold a server's graceful shutdown when nobody called hub.close().
-STREAM_MAX_S = 300.0
+STREAM_MAX_S = 60.0
 RETRY_MS = 1000
 # the permission each command needs, checked in the route (the dependency only knows line.read)
 COMMAND_PERMISSION: dict[str, str] = {"start": "run.start", "abort": "run.control", "stop": "run.control",

@@ -90,13 +90,19 @@ function fmtPercent(x, digits = 1) { return x === null || x === undefined ? "\u2
 // Subscribe to /api/v1/line/stream: onView(view) on every snapshot, onLive(bool) when the link comes and goes.
 // EventSource reconnects by itself after an error; a closed one (e.g. the session ended: 401) is reopened after
 // the API has had a chance to send the browser to the login page.
+// The server ends each stream after a minute and the browser reconnects at once, so "lost" is said only when
+// no snapshot has come back within 3 s.
 function lineStream(onView, onLive) {
-  let es = null;
+  let es = null, lost = null;
   const open = () => {
     es = new EventSource("/api/v1/line/stream");
-    es.addEventListener("snapshot", e => { onLive && onLive(true); onView(JSON.parse(e.data)); });
+    es.addEventListener("snapshot", e => {
+      clearTimeout(lost); lost = null;
+      onLive && onLive(true);
+      onView(JSON.parse(e.data));
+    });
     es.onerror = () => {
-      onLive && onLive(false);
+      if (lost === null) lost = setTimeout(() => onLive && onLive(false), 3000);
       if (es.readyState === EventSource.CLOSED) setTimeout(() => api("GET", "/api/v1/session").then(open, open), 2000);
     };
   };
