@@ -266,3 +266,89 @@ def _audit(url):
             return conn.execute(sa.select(audit_events)).all()
     finally:
         engine.dispose()
+
+
+# --- the login and admin pages, in headless Chromium --------------------------------------------------------
+
+
+@pytest.fixture
+def page():
+    import shutil
+
+    sync_api = pytest.importorskip("playwright.sync_api")
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("no chromium on PATH")
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+        pg = browser.new_page()
+        pg.set_default_timeout(10_000)
+        yield pg
+        browser.close()
+
+
+def _page_login(page, base, username, password, next_path=None):
+    page.goto(f"{base}/login" + (f"?next={next_path}" if next_path else ""))
+    page.fill("#username", username)
+    page.fill("#password", password)
+    page.click("#submit")
+
+
+def test_login_page_goes_to_next_only_if_local(dashboard, page):
+    base, _ = dashboard
+    page.goto(f"{base}/admin")
+    assert page.url == f"{base}/login?next=/admin"  # no session: to the login page, remembering where
+    page.fill("#username", "ada")
+    page.fill("#password", "not-it-at-all")
+    page.click("#submit")
+    page.wait_for_selector("#message:not([hidden])")
+    assert "Wrong user name or password" in page.inner_text("#message")
+    page.fill("#password", password_of("ada"))
+    page.click("#submit")
+    page.wait_for_url(f"{base}/admin")
+    page.context.clear_cookies()
+    _page_login(page, base, "olga", password_of("olga"), next_path="//evil.example/x")
+    page.wait_for_url(f"{base}/")
+
+
+def test_admin_page_manages_users_and_tokens(dashboard, page, web_store):
+    base, _ = dashboard
+    _page_login(page, base, "ada", password_of("ada"), next_path="/admin")
+    page.wait_for_selector("#users tr[data-user=olga]")
+    page.fill("#new-username", "nina")
+    page.select_option("#new-role", "technician")
+    page.fill("#new-password", "nina-secret-1")
+    page.click("#add-user button")
+    page.wait_for_selector("#users tr[data-user=nina]")
+    assert web_store.get_user("nina")["role"] == "technician"
+
+    page.select_option("#users tr[data-user=nina] select", "quality")
+    page.wait_for_selector("#notice:has-text('nina is now quality')")
+    assert web_store.get_user("nina")["role"] == "quality"
+
+    page.select_option("#token-user", "nina")
+    page.fill("#token-label", "mes-bridge")
+    page.click("#add-token button")
+    page.wait_for_selector("#new-token:not([hidden])")
+    token = page.input_value("#new-token-value")
+    assert bearer(base, token).get(LOGIN).json()["username"] == "nina"
+    row = page.wait_for_selector("#tokens tr:has-text('mes-bridge')")
+    assert token not in row.inner_text()
+
+    page.on("dialog", lambda d: d.accept())
+    page.click("#tokens tr:has-text('mes-bridge') button")
+    page.wait_for_selector("#tokens tr.disabled:has-text('mes-bridge')")
+    assert bearer(base, token).get(LOGIN).status_code == 401
+    page.click("#users tr[data-user=nina] button:has-text('Disable')")
+    page.wait_for_selector("#users tr.disabled[data-user=nina]")
+    assert web_store.get_user("nina")["disabled_at"] is not None
+    assert page.query_selector("#users tr[data-user=ada] button:has-text('Disable')") is None  # not oneself
+
+
+def test_admin_page_refuses_an_operator(dashboard, page):
+    base, _ = dashboard
+    _page_login(page, base, "olga", password_of("olga"), next_path="/admin")
+    page.wait_for_selector("#message:not([hidden])")
+    assert "may not manage users" in page.inner_text("#message")
+    assert "Admin" not in page.inner_text("#nav")
+
