@@ -21,7 +21,6 @@ from web.app import create_app
 from web.config import WebConfig
 
 
-
 @pytest.fixture(scope="module")
 def live_api(tmp_path_factory):
     root = tmp_path_factory.mktemp("schemathesis")
