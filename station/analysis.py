@@ -96,6 +96,8 @@ def _captures(rec: UnitRecording, st: _Stream, notes: list[str]):
     turns: dict[str, calib.Turn] = {}
     faces: dict[str, dict[str, calib.StaticCapture]] = {p: {} for p in FACE_PHASES}
     prev: Window | None = None
+    # below 500 Hz the stream carries every `step`-th tick only (protocol section 7)
+    step = max(1, int(np.median(np.diff(st.tick[:1000])))) if st.tick.size > 1 else 1
     for w in (w for w in rec.windows if w.kind == "calibrate"):
         present = int(st.select(w.first_tick, w.last_tick).sum())
         if _ok(w) and present < MIN_CAPTURE:
@@ -110,7 +112,7 @@ def _captures(rec: UnitRecording, st: _Stream, notes: list[str]):
                 face = w.face or calib.detect_face(cap.accel.mean(axis=0))
                 faces[w.phase][face] = cap
             static[w.phase or "?"] = cap
-            missing = (w.last_tick - w.first_tick + 1) - present
+            missing = (w.last_tick // step - (w.first_tick - 1) // step) - present
             if missing:
                 notes.append(f"{w.phase} {w.face or ''}: {missing} samples missing from the capture")
         prev = w
