@@ -120,6 +120,7 @@ async def run_demo(args, ready=None) -> int:
     if feeder is not None:
         feeder.cancel()
     await service.shutdown(grace_s=0)
+    app.state.hub.close()  # end the live streams, or uvicorn waits for open browsers
     server.should_exit = True
     with contextlib.suppress(Exception):
         await web_task

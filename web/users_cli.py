@@ -24,11 +24,11 @@ from datetime import timedelta
 from db.models import ROLES
 from web.security import USERNAME_PATTERN, USERNAME_RULE, Passwords, password_problem
 
-DEFAULT_DB = "sqlite:///var/station.db"
-
-
 def _db_default() -> str:
-    return os.environ.get("NTARS_DB") or DEFAULT_DB
+    from db.engine import default_url
+
+    # the same store `station run`, `serve` and `web` use by default ($STATION_DB, else ./var/records.sqlite)
+    return os.environ.get("NTARS_DB") or default_url()
 
 
 def _username(value: str) -> str:
@@ -42,7 +42,7 @@ def add_users_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("users", help="dashboard users and API tokens", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--db", default=_db_default(), metavar="URL",
-                   help=f"the records store (env NTARS_DB, default {DEFAULT_DB})")
+                   help="the records store (env NTARS_DB, else $STATION_DB, else ./var/records.sqlite)")
     # --db is accepted after the command too; SUPPRESS keeps a leaf's absent option from hiding the parent's
     db_after = argparse.ArgumentParser(add_help=False)
     db_after.add_argument("--db", default=argparse.SUPPRESS, metavar="URL", help="the records store")

@@ -14,6 +14,8 @@ from db.batches import BatchError
 from web.security import Principal, require
 
 router = APIRouter(prefix="/api/v1", tags=["batches"])
+BATCH_SUBMIT = require("batch.submit")  # module-level: one dependency object per permission
+BATCH_READ = require("batch.read")
 
 
 class BatchIn(BaseModel):
@@ -82,7 +84,7 @@ def _uuid(batch_id: str) -> uuid.UUID:
 
 
 @router.post("/batches", status_code=201, response_model=BatchOut, summary="Queue a batch of serial numbers")
-def submit(body: BatchIn, request: Request, p: Principal = require("batch.submit")) -> BatchOut:
+def submit(body: BatchIn, request: Request, p: Principal = BATCH_SUBMIT) -> BatchOut:
     try:
         return BatchOut.model_validate(_queue(request).submit(body.all_serials(), p.username, body.note))
     except BatchError as exc:
@@ -90,12 +92,12 @@ def submit(body: BatchIn, request: Request, p: Principal = require("batch.submit
 
 
 @router.get("/batches", response_model=list[BatchOut], summary="The latest batches with their counts")
-def list_batches(request: Request, _: Principal = require("batch.read")) -> list[BatchOut]:
+def list_batches(request: Request, _: Principal = BATCH_READ) -> list[BatchOut]:
     return [BatchOut.model_validate(b) for b in _queue(request).list()]
 
 
 @router.get("/batches/{batch_id}", response_model=BatchOut, summary="A batch and every unit in it")
-def get_batch(batch_id: str, request: Request, _: Principal = require("batch.read")) -> BatchOut:
+def get_batch(batch_id: str, request: Request, _: Principal = BATCH_READ) -> BatchOut:
     b = _queue(request).get(_uuid(batch_id))
     if b is None:
         raise HTTPException(404, f"no batch {batch_id!r}")
@@ -103,7 +105,7 @@ def get_batch(batch_id: str, request: Request, _: Principal = require("batch.rea
 
 
 @router.post("/batches/{batch_id}/cancel", response_model=BatchOut, summary="Cancel the units still queued")
-def cancel(batch_id: str, request: Request, p: Principal = require("batch.submit")) -> BatchOut:
+def cancel(batch_id: str, request: Request, p: Principal = BATCH_SUBMIT) -> BatchOut:
     q = _queue(request)
     bid = _uuid(batch_id)
     if q.get(bid, items=False) is None:
