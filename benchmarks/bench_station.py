@@ -3,6 +3,7 @@ standard recipe's cycle time with its breakdown.
 
     .venv/bin/python -m benchmarks.bench_station accuracy --plates 13 --speed 10     # 104 units
     .venv/bin/python -m benchmarks.bench_station cycle --speed 2                      # one plate of 8
+    .venv/bin/python -m benchmarks.bench_station cycle --speed 2 --optimise off       # the steps as written
 
 Noise floors: the error a perfect estimator would still make from the sensor noise alone, for N = 1000
 samples at 500 Hz (bandwidth 250 Hz) per capture."""
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
 from tests.station.plate import STANDARD, run_sim_plate
 
@@ -61,13 +63,14 @@ def _polar(m: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-async def accuracy(plates: int, speed: float) -> dict:
+async def accuracy(plates: int, speed: float, optimise: bool = True) -> dict:
     errs: dict[str, list[float]] = {}
     outcomes: list[str] = []
     failures: list[str] = []
     for seed in range(1, plates + 1):
         with tempfile.TemporaryDirectory() as tmp:
-            result, bay = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=100 + seed)
+            result, bay = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=100 + seed,
+                                              recipe=recipe_with(optimise, Path(tmp)))
         for slot, unit in zip(result.report.slots, bay.units, strict=True):
             outcomes.append(str(slot.outcome))
             if slot.outcome != "PASS":
@@ -77,10 +80,21 @@ async def accuracy(plates: int, speed: float) -> dict:
                 errs.setdefault(k, []).extend(v)
     table = {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(np.max(v)),
                  "noise_floor": FLOORS.get(k)} for k, v in errs.items()}
-    return {"units": len(outcomes), "passed": outcomes.count("PASS"), "failures": failures, "errors": table}
+    return {"optimise": optimise, "units": len(outcomes), "passed": outcomes.count("PASS"), "failures": failures,
+            "errors": table}
 
 
-async def cycle(speed: float) -> dict:
+def recipe_with(optimise: bool, tmp: Path) -> Path:
+    """The standard recipe, or a copy of it with the motion optimiser switched off (the same code path)."""
+    if optimise:
+        return STANDARD
+    text = STANDARD.read_text(encoding="utf-8").replace("[motion]\n", "[motion]\noptimise = false\n", 1)
+    path = tmp / "standard-unoptimised.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+async def cycle(speed: float, optimise: bool = True) -> dict:
     times: list[tuple[int, str, str, float]] = []
 
     def recorder(bus):
@@ -94,7 +108,9 @@ async def cycle(speed: float) -> dict:
 
     wall = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
-        result, _ = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=7, observers=[recorder])
+        recipe = recipe_with(optimise, Path(tmp))
+        plan = compile_recipe(recipe)[0]
+        result, _ = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=7, observers=[recorder], recipe=recipe)
     wall = time.monotonic() - wall
     begins = {i: t for i, _, p, t in times if p == "begin"}
     kinds = {i: k for i, k, _, _ in times}
@@ -121,15 +137,17 @@ async def cycle(speed: float) -> dict:
     other["before first step"] = min(begins.values())
     other["after last step"] = total - max(t for *_, t in times)
     buckets["other"] += total - sum(buckets.values())  # prepare, cleanup, gaps between steps
-    from station.recipes.compiler import compile_recipe
-
-    pred = predict(compile_recipe(STANDARD)[0])
-    return {"speed": speed, "units": 8, "outcomes": [str(s.outcome) for s in result.report.slots],
+    pred = predict(plan)
+    return {"speed": speed, "units": 8, "optimise": optimise, "plan_steps": len(plan.steps),
+            "outcomes": [str(s.outcome) for s in result.report.slots],
             "cycle_s": round(total, 2), "wall_s": round(wall, 2),
             "breakdown_s": {k: round(v, 2) for k, v in buckets.items()},
             "other_share": round(buckets["other"] / total, 4), "other_s": {k: round(v, 2) for k, v in other.items()},
             "failures": [s.failure_message for s in result.report.slots if s.failure_message],
-            "predicted_s": round(pred.total, 2), "lower_bound_s": round(pred.lower_bound, 2)}
+            "predicted_s": round(pred.total, 2), "predicted_breakdown_s": {
+                "captures": round(pred.captures, 2), "motion": round(pred.motion, 2),
+                "settling": round(pred.settling, 2), "overhead": round(pred.overhead, 2)},
+            "lower_bound_s": round(pred.lower_bound, 2), "least_motion_s": round(pred.least_motion, 2)}
 
 
 def main() -> None:
@@ -137,8 +155,10 @@ def main() -> None:
     p.add_argument("what", choices=("accuracy", "cycle"))
     p.add_argument("--plates", type=int, default=13)
     p.add_argument("--speed", type=float, default=10)
+    p.add_argument("--optimise", choices=("on", "off"), default="on", help="the recipe's [motion] optimise")
     a = p.parse_args()
-    out = asyncio.run(accuracy(a.plates, a.speed) if a.what == "accuracy" else cycle(a.speed))
+    opt = a.optimise == "on"
+    out = asyncio.run(accuracy(a.plates, a.speed, opt) if a.what == "accuracy" else cycle(a.speed, opt))
     print(json.dumps(out, indent=1))
 
 
