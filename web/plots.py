@@ -118,7 +118,8 @@ def unit_plots(path: str | Path, serial: str) -> dict:
     def sel(first: int, last: int) -> np.ndarray:
         return (tick >= first) & (tick <= last)
 
-    windows = run.topics.get(WINDOWS, [])
+    # in the order the unit captured them (the turns' integration ranges depend on the window before)
+    windows = sorted(run.topics.get(WINDOWS, []), key=lambda w: int(w["first_tick"]))
     prev = None
     for w in windows:
         first, last = int(w["first_tick"]), int(w["last_tick"])

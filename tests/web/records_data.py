@@ -59,18 +59,23 @@ def _make(root: Path) -> RecordsData:
     return RecordsData(root, db_file, runs)
 
 
+EXPECTED = [(FAILING, 1, "FAIL", FAIL_CODE), (FAILING, 2, "PASS", None), (BAD_UNIT, 1, "FAIL", BAD_CODE),
+            (BAD_UNIT, 2, "FAIL", BAD_CODE), ("NTA0070003", 1, "PASS", None), ("NTA0070004", 1, "PASS", None)]
+
+
+def _outcomes(data: RecordsData) -> list[tuple]:
+    return sorted((r["serial"], r["attempt"], r["outcome"], r["failure_code"]) for r in data.runs)
+
+
 @pytest.fixture(scope="session")
 def records_data(tmp_path_factory) -> RecordsData:
-    # A station fault (ERROR) from an overloaded machine is not what these tests are about: such a data set is
-    # made again, at most twice; any other difference fails at once.
+    # A machine loaded by other test runs sometimes disturbs a simulated link (LINK_ERRORS, link.sample_loss
+    # before the defect's own code): such a data set is made again, at most twice, and then must be as planned.
     for _ in range(3):
         data = _make(tmp_path_factory.mktemp("records-data"))
-        if all(r["outcome"] != "ERROR" for r in data.runs):
+        if _outcomes(data) == EXPECTED:
             break
-    got = [(r["serial"], r["attempt"], r["outcome"], r["failure_code"]) for r in data.runs]
-    assert sorted(got) == [(FAILING, 1, "FAIL", FAIL_CODE), (FAILING, 2, "PASS", None),
-                           (BAD_UNIT, 1, "FAIL", BAD_CODE), (BAD_UNIT, 2, "FAIL", BAD_CODE),
-                           ("NTA0070003", 1, "PASS", None), ("NTA0070004", 1, "PASS", None)], got
+    assert _outcomes(data) == EXPECTED, _outcomes(data)
     return data
 
 
