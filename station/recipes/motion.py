@@ -108,6 +108,15 @@ Item = Visit | Goto | Spin
 
 
 @dataclass(frozen=True)
+class Group:
+    """Items to do in any order. `move_first`: the first of them may not be a capture at the pose the gimbal is
+    already at (it must move, or turn, first)."""
+
+    items: tuple[Item, ...]
+    move_first: bool = False
+
+
+@dataclass(frozen=True)
 class RouteCost:
     """What a route costs. As predicted: each step's own velocity/accel (clamped to the axes), plus its settle
     and the fixed command cost of every move and turn actually commanded. `at_max`: every motion at the
@@ -183,14 +192,15 @@ def _shifts(angle: float, travel: float) -> list[float]:
     return [base + 360.0 * k for k in range(-3, 4) if abs(base + 360.0 * k) <= travel + 1e-9]
 
 
-def solve(segments: Sequence[Sequence[Item]], cost: RouteCost, start: Pose = (0.0, 0.0), travel: float = 400.0,
-          alternate: bool = True) -> Route:
+def solve(segments: Sequence[Sequence[Item] | Group], cost: RouteCost, start: Pose = (0.0, 0.0),
+          travel: float = 400.0, alternate: bool = True) -> Route:
     """The cheapest route: segments in their order, each segment's items in any order (one item: fixed).
 
     Exact: a dynamic programme over (items done, pose), Held-Karp style, with every candidate pose. With
     `alternate`, each axis' free turns alternate in direction (both starting directions are tried); without,
     each free turn's direction is free on its own (a relaxation, for a bound)."""
-    axes = sorted({it.axis for seg in segments for it in seg if isinstance(it, Spin) and it.free})
+    segments = [s if isinstance(s, Group) else Group(tuple(s)) for s in segments]
+    axes = sorted({it.axis for seg in segments for it in seg.items if isinstance(it, Spin) and it.free})
     best: _Solved | None = None
     starts = itertools.product((1.0, -1.0), repeat=len(axes)) if alternate else [()]
     for first in starts:
@@ -211,7 +221,9 @@ class _Solved:
 
 class _Solver:
     def __init__(self, segments, cost: RouteCost, start: Pose, travel: float, first: dict[str, float] | None):
-        self.segments = [list(s) for s in segments]
+        groups = [s if isinstance(s, Group) else Group(tuple(s)) for s in segments]
+        self.segments = [list(g.items) for g in groups]
+        self.move_first = [g.move_first for g in groups]
         self.cost, self.travel, self.first = cost, travel, first
         self.index: dict[Pose, int] = {}
         self.poses: list[Pose] = []
@@ -263,7 +275,7 @@ class _Solver:
             return (1.0, -1.0)
         return (self.first[it.axis] * (-1.0) ** done_before,)
 
-    def _step(self, x: np.ndarray, it: Item, turns_before: int):
+    def _step(self, x: np.ndarray, it: Item, turns_before: int, must_move: bool = False):
         """Arriving costs after `it` from costs `x` per pose: (new costs, predecessor per pose, degrees per pose)."""
         n = len(self.poses)
         new, prev = np.full(n, np.inf), np.full(n, -1, dtype=int)
@@ -272,6 +284,8 @@ class _Solver:
             dst = tuple(self.index[(round(p[0], 9) + 0.0, round(p[1], 9) + 0.0)] for p in
                         (it.poses if isinstance(it, Visit) else (it.pose,)))
             m = x[:, None] + self._matrix(it.leg, dst, isinstance(it, Goto))
+            if must_move:
+                m[np.array(dst), np.arange(len(dst))] = np.inf  # staying put is not allowed here
             arg = np.argmin(m, axis=0)
             val = m[arg, np.arange(len(dst))]
             for c, d in enumerate(dst):
@@ -297,7 +311,7 @@ class _Solver:
         x[self.start] = 0.0
         turns_done: dict[str, int] = {}
         tables = []  # per segment: {mask: (item, prev, deg)} for the back-track
-        for seg in self.segments:
+        for seg, move_first in zip(self.segments, self.move_first, strict=True):
             n = len(seg)
             dp: dict[int, np.ndarray] = {0: x}
             back: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -313,7 +327,7 @@ class _Solver:
                         before = turns_done.get(it.axis, 0) + sum(
                             1 for k in range(n) if mask >> k & 1 and isinstance(seg[k], Spin) and seg[k].free
                             and seg[k].axis == it.axis)
-                    new, prev, deg = self._step(dp[mask], it, before)
+                    new, prev, deg = self._step(dp[mask], it, before, move_first and mask == 0)
                     nm = mask | 1 << j
                     if nm not in dp:
                         dp[nm] = np.full(len(self.poses), np.inf)

@@ -39,7 +39,7 @@ from __future__ import annotations
 from station.engine.plan import Calibrate, Move, Plan, Settle, Turn, VerifyPose, VerifyTurn
 
 from . import schema as s
-from .motion import Goto, Item, Leg, Spin, Visit, equivalent_poses, solve
+from .motion import Goto, Group, Item, Leg, Spin, Visit, equivalent_poses, solve
 from .motion import RouteCost as RouteCost
 from .poses import FACE_POSES, TRAVEL_LIMIT_DEG
 
@@ -98,9 +98,14 @@ def optimise_steps(rf: s.RecipeFile, cost: RouteCost, travel: float = TRAVEL_LIM
     each full turn in its chosen direction. Raises motion.NoRoute if no route stays within `travel`."""
     steps = list(rf.steps)
     runs = segments_of(steps)
-    segments: list[list[Item]] = []
+    segments: list[Group] = []
     owners: list[list[list[int] | None]] = []  # per segment item: the unit of steps it came from
-    for _group_name, units in runs:
+    # The unit's filtered output needs about a second to converge after the command that completes its
+    # calibration (a first-order filter, τ ≈ 0.3 s, and the new matrix moves its input by the chip's tilt): a
+    # verification window started at once measures that transient (0.13° at level on the bench). So the first
+    # verification after the last calibrate may not share its pose; the move and its settle are the wait.
+    calibrated = False
+    for group_name, units in runs:
         items: list[Item] = []
         own: list[list[int] | None] = []
         for unit in units:
@@ -108,12 +113,19 @@ def optimise_steps(rf: s.RecipeFile, cost: RouteCost, travel: float = TRAVEL_LIM
             if it is not None:
                 items.append(it)
                 own.append(unit)
-        segments.append(items)
+        first_check = group_name == "verify" and calibrated
+        segments.append(Group(tuple(items), move_first=first_check))
+        kinds = {type(steps[k]) for u in units for k in u}
+        if kinds & {s.MoveStep, s.TurnStep, s.SettleStep, s.VerifyPoseStep}:
+            calibrated = False  # time has passed at a pose, or the check has begun
+        elif s.CalibrateStep in kinds:
+            calibrated = True
         owners.append(own)
     route = solve(segments, cost, travel=travel)
     out: list[s.StepBase] = []
-    for (_g, units), items, own, order, ends, degs in zip(runs, segments, owners, route.order, route.poses,
+    for (_g, units), group, own, order, ends, degs in zip(runs, segments, owners, route.order, route.poses,
                                                           route.degrees, strict=True):
+        items = group.items
         placed = {tuple(u) for u in own if u is not None}
         # steps with no motion keep their place at the front of their run (a barrier run has only one unit)
         for unit in units:

@@ -148,6 +148,16 @@ def test_poses_are_shared(plans):
     assert n_moves["on"] < n_moves["off"]
 
 
+@pytest.mark.parametrize("which", ["on", "off", "mirror"])
+def test_the_first_check_waits_for_the_unit_to_settle_on_its_new_calibration(plans, which):
+    """Between the command that completes the calibration and the first verification window the gimbal moves
+    or turns (and settles): the unit's filtered output is still converging right after that command."""
+    steps = list(plans[which].steps)
+    last = max(i for i, s in enumerate(steps) if isinstance(s, Calibrate))
+    first = min(i for i, s in enumerate(steps) if isinstance(s, VerifyPose | VerifyTurn))
+    assert any(isinstance(s, Move | Turn) for s in steps[last:first])
+
+
 def test_mirror_poses_do_no_worse(plans):
     assert predict(plans["mirror"]).total <= predict(plans["on"]).total + 1e-9
     assert predict(plans["mirror"]).least_motion <= predict(plans["on"]).least_motion + 1e-9
