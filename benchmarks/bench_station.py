@@ -14,6 +14,7 @@ import argparse
 import asyncio
 import json
 import math
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -88,7 +89,11 @@ def recipe_with(optimise: bool, tmp: Path) -> Path:
     """The standard recipe, or a copy of it with the motion optimiser switched off (the same code path)."""
     if optimise:
         return STANDARD
-    text = STANDARD.read_text(encoding="utf-8").replace("[motion]\n", "[motion]\noptimise = false\n", 1)
+    text = STANDARD.read_text(encoding="utf-8")
+    if re.search(r"^optimise = true", text, re.M):
+        text = re.sub(r"^optimise = true", "optimise = false", text, count=1, flags=re.M)
+    else:
+        text = text.replace("[motion]\n", "[motion]\noptimise = false\n", 1)
     path = tmp / "standard-unoptimised.toml"
     path.write_text(text, encoding="utf-8")
     return path

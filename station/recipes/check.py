@@ -42,7 +42,8 @@ def check_command(path: str | Path, json_out: bool = False) -> int:
     out.print(
         f"predicted {_mmss(pred.total)}: captures {pred.captures:.1f} s, motion {pred.motion:.1f} s, "
         f"settling {pred.settling:.1f} s, overhead {pred.overhead:.1f} s; "
-        f"lower bound {_mmss(pred.lower_bound)} (captures + motion at the gimbal's maximum, no settle)",
+        f"lower bound {_mmss(pred.lower_bound)} (captures + the least motion the poses need: "
+        f"{pred.least_motion:.1f} s at the gimbal's maximum, best order, no settle)",
         soft_wrap=True,
     )
     err = Console(stderr=True, highlight=False)

@@ -102,7 +102,9 @@ def least_motion(plan: Plan, motion_profile: MotionProfile | None = None) -> flo
     """Seconds of motion no route through this plan's captures can beat on this gimbal: the optimum over every
     order of the free groups, every equivalent pose and every turn direction (each on its own: no alternation),
     with every move and turn at the axes' maxima (a turn also within the gyro's range) and no settle or command
-    cost. Falls back to the plan's own path at the maxima if the route problem has no solution."""
+    cost; the first verification may share the last capture's pose, which the optimiser does not allow. Every
+    relaxation keeps it a bound for any plan of these captures. Falls back to the plan's own path at the maxima
+    if the route problem has no solution."""
     from .optimise import plan_segments  # optimise imports the plan's step types too; keep the import local
 
     prof = motion_profile or DEFAULT_PROFILE

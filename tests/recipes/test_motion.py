@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 
 import numpy as np
 import pytest
@@ -25,7 +26,9 @@ from .helpers import STANDARD, standard_text, write
 
 
 def _variant(tmp_path, name: str, extra: str):
-    text = standard_text().replace("[motion]\n", f"[motion]\n{extra}\n", 1)
+    """The standard recipe with `extra` (a [motion] key) in place of the file's own setting of that key."""
+    key = extra.split("=")[0].strip()
+    text = re.sub(rf"^{key} = .*$\n", "", standard_text(), flags=re.M).replace("[motion]\n", f"[motion]\n{extra}\n", 1)
     return compile_recipe(write(tmp_path, text, name))
 
 
@@ -72,7 +75,7 @@ def test_unoptimised_plan_is_the_recipe_as_written(plans):
     assert moves[:3] == [(0.0, 0.0), (0.0, 0.0), (180.0, 0.0)]  # gyro-bias, pass-1 +z (unwinding), -z
     turns = [(s.axis, s.degrees) for s in plans["off"].steps if isinstance(s, Turn)]
     assert turns == [("x", 360.0), ("y", -360.0), ("x", -360.0)]
-    assert plans["off"].settings["motion_optimise"] is False
+    assert plans["off"].settings["motion_optimise"] is False and plans["on"].settings["motion_optimise"] is True
 
 
 @pytest.mark.parametrize("which", ["on", "mirror"])
@@ -268,7 +271,7 @@ def test_bound_is_below_any_written_order(tmp_path):
     bad = text.replace('face = "-z"', 'face = "TMP"').replace('face = "+x"', 'face = "-z"')
     bad = bad.replace('face = "TMP"', 'face = "+x"')
     off = _variant(tmp_path, "off.toml", "optimise = false")[0]
-    bad_off = compile_recipe(write(tmp_path, bad.replace("[motion]\n", "[motion]\noptimise = false\n", 1)))[0]
+    bad_off = compile_recipe(write(tmp_path, bad.replace("optimise = true", "optimise = false", 1)))[0]
     bad_on = compile_recipe(write(tmp_path, bad, "bad_on.toml"))[0]
     p_off, p_bad_off, p_bad_on = predict(off), predict(bad_off), predict(bad_on)
     assert p_bad_off.least_motion == pytest.approx(p_off.least_motion)
