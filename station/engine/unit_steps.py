@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -31,15 +32,10 @@ class UnitSteps:
         self._pool: ProcessPoolExecutor | None = None
 
     def start_analysis_worker(self) -> None:
-        """A separate process for the analysis: in a thread it would fight the event loop for the GIL. Started
-        (spawned, never forked: the station has threads) at the run's start, so it is warm at SAVE."""
-        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-        self._pool.submit(_warm_up)
+        self._pool = shared_analysis_pool()
 
     def stop_analysis_worker(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
+        self._pool = None  # the pool outlives the run: the next run (another bay's, too) finds it warm
 
     @property
     def active(self) -> list[UnitSlot]:
@@ -169,6 +165,7 @@ class UnitSteps:
                 result = await asyncio.get_running_loop().run_in_executor(self._pool, analysis.analyze_unit, *args)
             except BrokenProcessPool as exc:  # e.g. a caller's script without a __main__ guard: use a thread
                 log.warning("analysis worker unusable (%s); analysing in a thread", exc)
+                _discard_shared_pool(self._pool)
                 self._pool = None
         if result is None:
             result = await asyncio.to_thread(analysis.analyze_unit, *args)
@@ -271,6 +268,31 @@ class UnitSteps:
         self.e.bus.emit(docs.EventPage("gimbal", [self.e.now()], {
             "outer": [o.position], "inner": [i.position], "outer_target": [o.commanded],
             "inner_target": [i.commanded], "outer_status": [o.status_word], "inner_status": [i.status_word]}))
+
+
+_shared_pool: ProcessPoolExecutor | None = None
+_shared_lock = threading.Lock()
+
+
+def shared_analysis_pool() -> ProcessPoolExecutor:
+    """The process's analysis worker: in a thread the analysis would fight the event loop for the GIL. Spawned
+    (never forked: the station has threads) once and warmed, then shared by every run and bay of the process:
+    spawning one per run cost each start a second of CPU (numpy and scipy imports), which on a loaded
+    two-core machine starved the bays' first commands."""
+    global _shared_pool
+    with _shared_lock:
+        if _shared_pool is None:
+            _shared_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            _shared_pool.submit(_warm_up)
+        return _shared_pool
+
+
+def _discard_shared_pool(pool) -> None:
+    global _shared_pool
+    with _shared_lock:
+        if _shared_pool is pool:
+            _shared_pool = None
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _warm_up() -> None:
