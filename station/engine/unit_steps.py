@@ -24,6 +24,12 @@ from station.results import Outcome, first_failure, judge
 log = logging.getLogger(__name__)
 STREAM_CONTENT = Content.RAW | Content.CAL | Content.EULER
 CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for its last samples
+# The unit's attitude filter follows a change of its input with a 0.27 s time constant (docs/simulator.md). A
+# calibration step changes the correction in place, without any motion: the last face of pass 2 installs the
+# gravity matrix, which moves the level angles by the chip's tilt (up to about 2.5°). A verification window must
+# not open before the filter has caught up: 1.5 s (5.6 τ) leaves 0.4 % of the step at the window's start, i.e.
+# below 0.002° in its 2 s mean, where a window opened at once would carry about 12 % of it.
+FILTER_SETTLE_S = 1.5
 
 
 class UnitSteps:
@@ -104,10 +110,12 @@ class UnitSteps:
     async def verify_pose(self, step: VerifyPose) -> None:
         status = await self.e.gimbal.read()
         pose = (status.outer.position, status.inner.position)
-        firsts = await self.unit_ticks()
-        firsts = {k: v + 1 for k, v in firsts.items()}
+        now = await self.unit_ticks()
+        slots = {s.slot: s for s in self.active}
+        firsts = {k: max(v + 1, _filter_settled_tick(slots[k])) for k, v in now.items() if k in slots}
+        wait = max((firsts[k] - 1 - now[k] for k in firsts), default=0) / TICK_HZ
         n = round(step.seconds * TICK_HZ)
-        await self.e.sleep(step.seconds)
+        await self.e.sleep(wait + step.seconds)
         await self._wait_for_ticks({k: v + n - 1 for k, v in firsts.items()})
         for slot in self.active:
             w = analysis.Window("verify_pose", firsts[slot.slot], firsts[slot.slot] + n - 1, name=step.name,
@@ -318,3 +326,9 @@ def _window_dict(w: analysis.Window) -> dict:
 
 def _fmt(v) -> str:
     return "—" if v is None else f"{v:.6g}"
+
+
+def _filter_settled_tick(slot: UnitSlot) -> int:
+    """The first tick at which the unit's attitude filter has settled after its last calibration command."""
+    last = max((w.last_tick for w in slot.windows if w.kind == "calibrate"), default=None)
+    return -1 if last is None else last + 1 + round(FILTER_SETTLE_S * TICK_HZ)
