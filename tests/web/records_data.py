@@ -67,8 +67,15 @@ def _outcomes(data: RecordsData) -> list[tuple]:
     return sorted((r["serial"], r["attempt"], r["outcome"], r["failure_code"]) for r in data.runs)
 
 
+_MADE: list[RecordsData] = []
+
+
 @pytest.fixture(scope="session")
 def records_data(tmp_path_factory) -> RecordsData:
+    # Each test module takes this fixture as its own attribute, which pytest treats as a fixture of its own;
+    # the data set is made once per session all the same.
+    if _MADE:
+        return _MADE[0]
     # A machine loaded by other test runs sometimes disturbs a simulated link (LINK_ERRORS, link.sample_loss
     # before the defect's own code): such a data set is made again, at most twice, and then must be as planned.
     for _ in range(3):
@@ -76,6 +83,7 @@ def records_data(tmp_path_factory) -> RecordsData:
         if _outcomes(data) == EXPECTED:
             break
     assert _outcomes(data) == EXPECTED, _outcomes(data)
+    _MADE.append(data)
     return data
 
 

@@ -70,7 +70,7 @@ def test_yield_follows_dispositions(quinn, records_data):
     {"bucket": "week"}, {"since": "2026-01-01T00:00:00Z", "until": "2025-01-01T00:00:00Z"},
     {"since": "2020-01-01T00:00:00Z", "until": "2026-01-01T00:00:00Z"},
     {"bucket": "hour", "since": "2026-01-01T00:00:00Z", "until": "2026-03-01T00:00:00Z"},
-    {"since": "not a time"}])
+    {"since": "not a time"}, {"until": "0001-01-02T00:00:00Z"}, {"since": "9999-12-30T00:00:00Z"}])
 def test_yield_refuses_bad_windows(quinn, params):
     assert quinn.get(A + "/yield", params=params).status_code == 422
 

@@ -83,7 +83,8 @@ def test_search_exact_serial_and_filters(quinn, olga):
 
 @pytest.mark.parametrize("params", [{"serial": "../etc"}, {"serial": "NT%"}, {"limit": 0}, {"limit": 201},
                                     {"offset": -1}, {"outcome": "MAYBE"}, {"since": "yesterday"},
-                                    {"since": "2030-01-02T00:00:00Z", "until": "2030-01-01T00:00:00Z"}])
+                                    {"since": "2030-01-02T00:00:00Z", "until": "2030-01-01T00:00:00Z"},
+                                    {"until": "0001-01-01T00:00:00"}])
 def test_search_refuses_bad_input(quinn, params):
     assert quinn.get("/api/v1/runs", params=params).status_code == 422
 

@@ -44,7 +44,12 @@ _404 = {404: {"description": "not found (the detail says what)"}}
 
 
 def utc(t: datetime | None) -> datetime | None:
-    return None if t is None else (t.replace(tzinfo=UTC) if t.tzinfo is None else t.astimezone(UTC))
+    if t is None:
+        return None
+    # far from datetime's ends, so a default window or a bucket step never overflows it
+    if not 1900 <= t.year <= 9000:
+        raise HTTPException(422, "times must lie between the years 1900 and 9000")
+    return t.replace(tzinfo=UTC) if t.tzinfo is None else t.astimezone(UTC)
 
 
 def run_filter(serial_prefix=None, outcome=None, station=None, recipe=None, since=None, until=None,

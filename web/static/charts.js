@@ -29,7 +29,8 @@ const Charts = (() => {
     const out = [];
     for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) out.push(+v.toPrecision(12));
     // labels with as many decimals as the step needs, so neighbouring ticks never read the same
-    const dec = Math.max(0, -Math.floor(Math.log10(step) + 1e-9)) + (step / p === 2.5 ? 1 : 0);
+    let dec = 0;
+    while (dec < 12 && Math.abs(Math.round(step * 10 ** dec) - step * 10 ** dec) > 1e-6) dec++;
     const label = v => Math.abs(v) >= 1e5 || (dec > 6) ? v.toExponential(2) : v.toFixed(dec);
     return { lo: Math.min(lo, out[0]), hi: Math.max(hi, out[out.length - 1]), ticks: out, label };
   }

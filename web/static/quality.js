@@ -98,7 +98,10 @@ function cpkClass(v) { return v === null ? "" : v < 1 ? "fail" : v < 1.33 ? "war
 async function cpkTable() {
   const r = await api("GET", "/api/v1/analytics/cpk?" + win());
   const body = document.querySelector("#cpk tbody");
-  body.replaceChildren(...r.parameters.map(p => el("tr", { class: "clickable", onclick: () => {
+  // worst capability first; parameters without limits (no Cpk) last
+  const rows = r.parameters.slice().sort((a, b) => (a.cpk === null) - (b.cpk === null) || (a.cpk ?? 0) - (b.cpk ?? 0)
+                                                   || a.name.localeCompare(b.name));
+  body.replaceChildren(...rows.map(p => el("tr", { class: "clickable", onclick: () => {
       const sel = document.getElementById("param");
       const i = [...sel.options].findIndex(o => { const v = JSON.parse(o.value); return v.table === "parameter" && v.name === p.name && v.source === p.source; });
       if (i >= 0) { sel.selectedIndex = i; paramCharts().catch(fail); }

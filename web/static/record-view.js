@@ -40,11 +40,12 @@ const RV = (() => {
 
   function parameters(pairs) {
     return el("div", { class: "scroll" }, el("table", { class: "data parameters" },
-      el("thead", {}, el("tr", {}, ["Parameter", "Unit's value", "Host's value", "Host σ", "Host − unit", "Unit"].map((h, i) =>
-        el("th", { class: i && i < 5 ? "num" : "" }, h)))),
+      el("thead", {}, el("tr", {}, ["Parameter", "Unit's value", "Host's value", "Host σ", "Host − unit"].map((h, i) =>
+        el("th", { class: i ? "num" : "" }, h)))),
       el("tbody", {}, pairs.map(p => el("tr", {},
-        el("td", {}, p.name), el("td", { class: "num" }, f(p.unit_value)), el("td", { class: "num" }, f(p.host_value)),
-        el("td", { class: "num" }, f(p.host_sigma)), el("td", { class: "num" }, f(p.difference)), el("td", {}, p.unit))))));
+        el("td", {}, p.name, p.unit ? el("span", { class: "muted" }, ` ${p.unit}`) : null),
+        el("td", { class: "num" }, f(p.unit_value)), el("td", { class: "num" }, f(p.host_value)),
+        el("td", { class: "num" }, f(p.host_sigma)), el("td", { class: "num" }, f(p.difference)))))));
   }
 
   function plot(title, svg, note) {

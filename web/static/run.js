@@ -11,12 +11,12 @@ async function load() {
   document.title = `${rec.serial} attempt ${rec.attempt} · NT-ARS`;
   document.getElementById("title").textContent = `${rec.serial}, attempt ${rec.attempt}`;
   document.getElementById("unitlink").href = "/units/" + encodeURIComponent(rec.serial) + "?run=" + rec.run_id;
-  document.getElementById("status").replaceChildren(
+  document.getElementById("status").replaceChildren(...[
     el("span", { class: "big" }, RV.badge(rec.effective_outcome)),
     rec.effective_outcome !== rec.outcome ? el("span", { class: "muted" }, `recorded ${rec.outcome}`) : null,
     el("span", { class: "muted mono" }, `run ${rec.run_id}`),
     el("span", { class: "muted" }, "chain seq ", el("span", { class: "mono" }, `${rec.chain.seq}`), " hash ",
-       el("span", { class: "mono" }, rec.chain.row_hash.slice(0, 16) + "…")));
+       el("span", { class: "mono" }, rec.chain.row_hash.slice(0, 16) + "…"))].filter(Boolean));
   const d = RV.detail(rec, rec.can_dispose, load);
   document.getElementById("detail").replaceChildren(d.node);
   d.load();
