@@ -7,7 +7,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 
 from web.config import WebConfig
 from web.security import Passwords, Sessions
@@ -37,4 +40,21 @@ def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = No
     from web.routes import include_all
 
     include_all(app)
+    app.add_exception_handler(RequestValidationError, _validation_error)
     return app
+
+
+SECRET_FIELDS = ("password", "token", "secret")
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """FastAPI's 422 answer, less the echo of secret fields: a mistyped password must not come back in the
+    response (or land in a proxy's log)."""
+    errors = []
+    for e in exc.errors():
+        e = dict(e)
+        if any(any(word in str(part).lower() for word in SECRET_FIELDS) for part in e.get("loc", ())):
+            e.pop("input", None)
+            e.pop("ctx", None)
+        errors.append(e)
+    return JSONResponse({"detail": jsonable_encoder(errors)}, status_code=422)

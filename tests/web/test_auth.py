@@ -352,3 +352,14 @@ def test_admin_page_refuses_an_operator(dashboard, page):
     assert "may not manage users" in page.inner_text("#message")
     assert "Admin" not in page.inner_text("#nav")
 
+
+
+def test_a_refused_password_is_not_echoed_in_the_validation_error(dashboard):
+    base, _ = dashboard
+    ada = login(base, "ada")
+    secret = "short-Zq9"  # under the 10-character minimum: refused with 422
+    r = ada.post("/api/v1/users", json={"username": "newbie", "role": "operator", "password": secret})
+    assert r.status_code == 422 and "password" in r.text
+    assert secret not in r.text
+    r = httpx.post(f"{base}/api/v1/session", json={"username": "ada", "password": ""})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "password"
