@@ -1,0 +1,43 @@
+# The NT-ARS station software: one image for the dashboard (`station web`), the station services
+# (`station serve`) and the one-shot user setup (`station users`). See docs/operations.md.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /opt/ntars/src
+# the dependencies first (pinned with == in pyproject.toml), so a code change does not reinstall them
+COPY pyproject.toml ./
+RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+        > /tmp/requirements.txt \
+    && pip install -r /tmp/requirements.txt \
+    && rm /tmp/requirements.txt
+
+COPY station station
+COPY fixtures fixtures
+COPY db db
+COPY web web
+# --no-deps: the pinned dependencies are installed above. The wheel has only the packages' .py files, so the
+# dashboard's static files are copied next to the installed `web` package (web/app.py serves them from there).
+RUN pip install --no-deps . \
+    && site="$(cd / && python -c 'import pathlib, web; print(pathlib.Path(web.__file__).parent)')" \
+    && { [ -d "$site/static" ] || cp -r web/static "$site/static"; } \
+    && cd / && rm -rf /opt/ntars/src \
+    && station --version
+
+# the recipes the station configs name (deploy/station-*.toml: /opt/ntars/recipes/...)
+COPY recipes /opt/ntars/recipes
+
+# non-root; the directories named volumes are mounted on exist here with this owner, so a fresh volume
+# inherits it (data: the stations' local store, runs/ and in-flight journal; tokens: written by `init`)
+RUN useradd --system --uid 10001 --user-group --home-dir /var/lib/ntars --create-home ntars \
+    && mkdir -p /data /var/lib/ntars/tokens \
+    && chown -R ntars:ntars /data /var/lib/ntars
+USER ntars
+WORKDIR /var/lib/ntars
+
+EXPOSE 8080
+ENTRYPOINT ["station"]
+CMD ["--help"]
