@@ -9,7 +9,7 @@ set -eu
 : "${NTARS_DB:?}" "${NTARS_ADMIN_USER:=admin}" "${NTARS_STATIONS:?}" "${NTARS_TOKEN_DIR:?}"
 umask 077
 mkdir -p "$NTARS_TOKEN_DIR"
-users="$(station users --db "$NTARS_DB" list | awk 'NR > 1 {print $1}')"
+users=$(station users --db "$NTARS_DB" list | awk 'NR > 1 {print $1}')  # no word splitting in an assignment
 
 has_user() {
     printf '%s\n' "$users" | grep -qx "$1"
