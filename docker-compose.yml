@@ -28,7 +28,7 @@ services:
     volumes:
       - pgdata:/var/lib/postgresql/data
     healthcheck:
-      test: ["CMD-SHELL", "pg_isready -U ntars -d records"]
+      test: ["CMD-SHELL", "pg_isready -h 127.0.0.1 -U ntars -d records"]
       interval: 5s
       timeout: 5s
       retries: 20
