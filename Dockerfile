@@ -19,12 +19,10 @@ COPY station station
 COPY fixtures fixtures
 COPY db db
 COPY web web
-# --no-deps: the pinned dependencies are installed above. The wheel has only the packages' .py files, so the
-# dashboard's static files are copied next to the installed `web` package (web/app.py serves them from there).
+# --no-deps: the pinned dependencies are installed above; the dashboard's pages are package data of `web`
 RUN pip install --no-deps . \
-    && site="$(cd / && python -c 'import pathlib, web; print(pathlib.Path(web.__file__).parent)')" \
-    && { [ -d "$site/static" ] || cp -r web/static "$site/static"; } \
     && cd / && rm -rf /opt/ntars/src \
+    && python -c 'import pathlib, web; assert (pathlib.Path(web.__file__).parent / "static/line.html").is_file()' \
     && station --version
 
 # the recipes the station configs name (deploy/station-*.toml: /opt/ntars/recipes/...)
