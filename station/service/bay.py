@@ -202,6 +202,9 @@ class BayController:
              for i, s in enumerate(rep.slots)], rep.exit_status, rep.reason, time.time())
         if rep.exit_status == "error":
             self._fault("RUN_ERROR", rep.reason)
+        elif any(s.failure_code == "ESTOP" for s in rep.slots):
+            # the fixture was e-stopped: it stays out of the batch until a technician resets the bay
+            self._fault("ESTOP", rep.reason)
 
     def _fault(self, code: str, message: str) -> None:
         self.alarms.append({"code": code[:64], "message": message[:500], "since": time.time(), "severity": "fault"})
