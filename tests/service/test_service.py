@@ -177,3 +177,23 @@ def test_a_dashboard_without_a_token_is_refused_before_anything_starts(tmp_path)
                     '[[bay]]\nname="b"\nsim={}')
     with pytest.raises(ConfigError, match="API token"):
         load_config(path).dashboard.resolve_token()
+
+
+async def test_an_estop_faults_the_bay_until_a_technician_resets_it(tmp_path):
+    svc = await started(station_toml(tmp_path, "st-e", {"bay-1": 2}))
+    try:
+        await svc.execute({"id": "s", "type": "start", "bay": "bay-1", "serials": ["NTE0000001", "NTE0000002"]})
+        bay = svc.bays["bay-1"]
+        await wait_for(lambda: bay.step and bay.step["index"] >= 4, 60, "the run to get going")
+        bay.sim.gimbal.estop()  # the button on the fixture
+        await wait_for(lambda: bay.state == "faulted", 60, "the bay to fault")
+        st = svc.report()["bays"][0]
+        assert st["state"] == "faulted" and not st["accepts_batch"]
+        assert [a["code"] for a in st["alarms"]] == ["ESTOP"]
+        assert {s["outcome"] for s in st["slots"]} == {"ABORTED"}
+        refused = await svc.execute({"id": "s2", "type": "start", "bay": "bay-1", "serials": ["NTE0000003"]})
+        assert not refused["ok"] and "faulted" in refused["message"]
+        assert (await svc.execute({"id": "r", "type": "reset", "bay": "bay-1"}))["ok"]
+        assert svc.report()["bays"][0]["state"] == "idle" and svc.report()["bays"][0]["alarms"] == []
+    finally:
+        await svc.shutdown(grace_s=0)
