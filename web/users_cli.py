@@ -24,6 +24,7 @@ from datetime import timedelta
 from db.models import ROLES
 from web.security import USERNAME_PATTERN, USERNAME_RULE, Passwords, password_problem
 
+
 def _db_default() -> str:
     from db.engine import default_url
 

@@ -47,7 +47,7 @@ def test_a_batch_is_dispatched_to_idle_bays_and_followed_to_its_records(dashboar
     assert cmds == []
     got = tess.get(f"/api/v1/batches/{batch['batch_id']}").json()
     assert got["counts"] == {"queued": 6, "assigned": 4, "done": 0, "refused": 0, "cancelled": 0}
-    refused = [i for i in got["items"] if i["serial"] == serials[4]][0]
+    refused = next(i for i in got["items"] if i["serial"] == serials[4])
     assert refused["state"] == "queued" and refused["tries"] == 1 and "bay-B is running" in refused["message"]
     fin = [{"batch_id": batch["batch_id"], "command_id": a["id"], "bay": "A", "serial": s, "outcome": o,
             "run_id": f"run-{s}"} for s, o in zip(serials[:4], ["PASS", "FAIL", "PASS", "INTERRUPTED"], strict=True)]
@@ -66,8 +66,8 @@ def test_a_batch_is_dispatched_to_idle_bays_and_followed_to_its_records(dashboar
     r = tess.post(f"/api/v1/batches/{batch['batch_id']}/cancel")
     assert r.status_code == 200 and r.json()["counts"]["cancelled"] == 3  # the three still queued
     listed = tess.get("/api/v1/batches").json()
-    assert [x["batch_id"] for x in listed] == [batch["batch_id"]] and "items" not in listed[0] or \
-        listed[0]["items"] is None
+    assert [x["batch_id"] for x in listed] == [batch["batch_id"]]
+    assert listed[0].get("items") is None  # the list gives counts, not every unit
 
 
 def test_bad_batches_are_refused_with_the_reason(dashboard):
@@ -97,7 +97,7 @@ def test_bad_batches_are_refused_with_the_reason(dashboard):
 def test_the_queue_survives_a_dashboard_restart_and_unacknowledged_starts_return(web_store):
     with live_dashboard(web_store) as (base, _):
         assert login(base, "tess").post("/api/v1/batches", json={"serials": ["NTR0000001", "NTR0000002"]}).is_success
-    with live_dashboard(web_store) as (base, app):
+    with live_dashboard(web_store) as (base, _):
         st = station_client(base, web_store)
         cmds = report(st, {"A": "idle"})
         assert cmds[0]["serials"] == ["NTR0000001", "NTR0000002"]
