@@ -86,6 +86,18 @@ def _create(name: str) -> None:
         eng.dispose()
 
 
+def vacuum(url: str) -> None:
+    """VACUUM (ANALYZE) the record tables, as autovacuum would have done on a database in service: a bulk load
+    leaves the visibility map empty, so the planner would cost no index-only scan as one (this server runs with
+    autovacuum off)."""
+    eng = sa.create_engine(url.replace("postgresql://", "postgresql+psycopg://"), isolation_level="AUTOCOMMIT")
+    try:
+        with eng.connect() as c:
+            c.execute(sa.text("VACUUM (ANALYZE) units, runs, measurements, parameters"))
+    finally:
+        eng.dispose()
+
+
 def prepare(dbname: str, n_runs: int, days: int, reuse: bool, seed: int) -> dict:
     """The database with N runs: loaded now, or (reuse) found loaded. Returns what was done."""
     from db.store import RecordStore
@@ -100,6 +112,7 @@ def prepare(dbname: str, n_runs: int, days: int, reuse: bool, seed: int) -> dict
         finally:
             store.close()
         if reuse and have >= n_runs:
+            vacuum(url)
             return {"loaded": False, "runs": have, "newest_run": newest.isoformat() if newest else None}
         if have:
             raise SystemExit(f"{dbname} holds {have} runs, not {n_runs}: drop it or pass --reuse with the right --runs")
@@ -110,6 +123,9 @@ def prepare(dbname: str, n_runs: int, days: int, reuse: bool, seed: int) -> dict
         end = datetime.now(UTC).replace(microsecond=0)
         gen = WebGenerator(n_runs, 12, 4, end=end, days=days, seed=seed)
         out = br.load(store, gen, chunk=20_000, fk_checks=False)
+        t = time.perf_counter()
+        vacuum(url)
+        out["vacuum_seconds"] = round(time.perf_counter() - t, 1)
         out.update(br.disk(store))
     finally:
         store.close()
@@ -234,7 +250,9 @@ def summarize(ms: list[float]) -> dict:
             "p99": round(pct(ms, 0.99), 1), "max": round(max(ms), 1), "mean": round(statistics.fmean(ms), 1)}
 
 
-def time_api(base: str, user: str, eps: list[tuple[str, str]], n: int, warmup: int) -> dict:
+def time_api(base: str, user: str, eps: list[tuple[str, str]], n: int, warmup: int, budget_s: float = 60.0,
+             min_n: int = 10) -> dict:
+    """n sequential GETs per endpoint, or fewer (at least min_n) when they take more than budget_s in all."""
     import httpx
 
     from tests.web.live import password_of
@@ -245,8 +263,8 @@ def time_api(base: str, user: str, eps: list[tuple[str, str]], n: int, warmup: i
         for name, url in eps:
             for _ in range(warmup):
                 c.get(url).raise_for_status()
-            ms, size = [], 0
-            for _ in range(n):
+            ms, size, t_end = [], 0, time.perf_counter() + budget_s
+            while len(ms) < n and (len(ms) < min_n or time.perf_counter() < t_end):
                 t = time.perf_counter()
                 r = c.get(url)
                 ms.append((time.perf_counter() - t) * 1000)
@@ -324,7 +342,7 @@ def measure(url: str, args) -> dict:
             st.start()
             try:
                 print(f"dashboard on {base}; targets {targets}", flush=True)
-                api = time_api(base, "quinn", endpoints(targets), args.requests, args.warmup)
+                api = time_api(base, "quinn", endpoints(targets), args.requests, args.warmup, args.budget_s)
                 summary = time_summary(app, store, 20)
                 page = time_page(base, "quinn", args.page_loads)
             finally:
@@ -357,6 +375,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--days", type=int, default=365, help="days of history, ending now")
     ap.add_argument("--requests", type=int, default=200, help="timed requests per endpoint")
     ap.add_argument("--warmup", type=int, default=10, help="untimed requests per endpoint first")
+    ap.add_argument("--budget-s", type=float, default=60.0,
+                    help="stop an endpoint after this long (but after at least 10 requests)")
     ap.add_argument("--page-loads", type=int, default=30)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--load-only", action="store_true", help="load (or find) the database and stop")

@@ -84,6 +84,8 @@ runs = sa.Table(
     sa.Index("ix_runs_started_at", "started_at"),
     sa.Index("ix_runs_station_started", "station", "started_at"),
     sa.Index("ix_runs_recipe_started", "recipe_name", "started_at"),
+    # covering (PostgreSQL): a unit's latest attempt and its outcome without visiting the table (yields)
+    sa.Index("ix_runs_serial_attempt_outcome", "serial", "attempt", postgresql_include=["run_id", "outcome"]),
 )
 
 measurements = sa.Table(
@@ -97,6 +99,8 @@ measurements = sa.Table(
     sa.Column("low", sa.Float),
     sa.Column("high", sa.Float),
     sa.Column("outcome", sa.String(8), nullable=False),
+    # covering (PostgreSQL): a time window's runs joined to their values by index-only probes (analytics)
+    sa.Index("ix_measurements_run_values", "run_id", "name", postgresql_include=["value", "low", "high", "unit"]),
 )
 
 parameters = sa.Table(
@@ -109,6 +113,7 @@ parameters = sa.Table(
     sa.Column("value", sa.Float, nullable=False),
     sa.Column("sigma", sa.Float),
     sa.Column("unit", sa.String(32), nullable=False),
+    sa.Index("ix_parameters_run_values", "run_id", "name", "source", postgresql_include=["value", "unit"]),
 )
 
 audit_events = sa.Table(

@@ -22,6 +22,7 @@ from db.status import effective_outcomes
 RUN_SUMMARY = ("run_id", "serial", "attempt", "station", "bay", "slot", "operator", "recipe_name",
                "recipe_version", "started_at", "ended_at", "outcome", "failure_code", "failure_message", "seq")
 BUCKETS = {"hour": timedelta(hours=1), "day": timedelta(days=1)}
+RETEST_MARGIN = timedelta(days=1)
 
 
 def _summary(r) -> dict:
@@ -145,7 +146,9 @@ def yield_buckets(conn: Connection, f: RunFilter, bucket: str) -> list[dict]:
     passed = sa.func.sum(sa.case((first.c.outcome == "PASS", 1), else_=0)).label("fp")
     q = sa.select(b, sa.func.count().label("n"), passed).where(first.c.attempt == 1, *f.clauses(first)).group_by(b)
     counts = {r.b: [r.n, int(r.fp or 0), int(r.fp or 0)] for r in conn.execute(q)}
-    retested = sa.select(runs.c.serial).where(runs.c.attempt > 1)
+    # A retest starts after the unit's first attempt, so only retests since the window's start can belong to it
+    # (a day's margin for stations' clocks): bounded by the time index instead of reading every retest ever.
+    retested = sa.select(runs.c.serial).where(runs.c.attempt > 1, runs.c.started_at >= f.since - RETEST_MARGIN)
     disposed = sa.select(dispositions.c.serial)
     eq = sa.select(first.c.serial, first.c.started_at, first.c.outcome).where(
         first.c.attempt == 1, *f.clauses(first), sa.or_(first.c.serial.in_(retested), first.c.serial.in_(disposed)))
