@@ -252,8 +252,8 @@ def login(browser, base: str, username: str, next_path: str = "/", shot: Path | 
     page.goto(f"/login?next={next_path}")
     page.fill("#username", username)
     page.fill("#password", password_of(username))
-    if shot is not None:
-        page.screenshot(path=str(shot))
+    if shot is not None:  # the form, not the empty screen below it
+        page.screenshot(path=str(shot), clip={"x": 0, "y": 0, "width": page.viewport_size["width"], "height": 480})
     page.click("#submit")
     page.wait_for_url(f"{base}{next_path}*")
     return ctx, page

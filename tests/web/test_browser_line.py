@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from tests.web.test_line_api import ScriptedStation, station_token
 
 pytestmark = pytest.mark.browser
 CHROMIUM = "/usr/bin/chromium"
-SHOTS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 OFFLINE_AFTER_S = 1.0
 
 
@@ -41,6 +42,16 @@ def line(web_store):
         app.state.hub.close()  # ends the pages' event streams so the server can stop
 
 
+def shot_path(tmp_path: Path, name: str) -> Path:
+    """docs/screenshots/<name> when NTARS_SCREENSHOTS=1, else the test's temporary directory (the page is still
+    rendered). docs' line.png and operator.png come from the real station (test_browser_e2e.py); the scripted
+    station here gives the picture of a faulted bay."""
+    if os.environ.get("NTARS_SCREENSHOTS") == "1":
+        DOCS.mkdir(parents=True, exist_ok=True)
+        return DOCS / name
+    return tmp_path / name
+
+
 def page_for(browser, base: str, user: str, width: int = 1600, height: int = 1000):
     ctx = browser.new_context(base_url=base, viewport={"width": width, "height": height})
     r = ctx.request.post("/api/v1/session", data={"username": user, "password": password_of(user)})
@@ -62,7 +73,7 @@ def wait_until(pred, timeout: float = 5.0):
     raise AssertionError("condition not met in time")
 
 
-def test_line_page_updates_live_and_shows_offline(browser, line):
+def test_line_page_updates_live_and_shows_offline(browser, line, tmp_path):
     base, _app, st = line
     st.set_bay("A", state="running", operator="olga", recipe="standard", run_uid="r-1", expected_s=120.0,
                elapsed_s=31.0, progress=0.25, step={"index": 1, "count": 6, "label": "accelerometer, face +Z"},
@@ -97,8 +108,7 @@ def test_line_page_updates_live_and_shows_offline(browser, line):
         worst = max(worst, time.monotonic() - t0)
     assert worst < 1.0
     page.wait_for_timeout(300)
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SHOTS / "line.png"), full_page=True)
+    page.screenshot(path=str(shot_path(tmp_path, "line-fault.png")), full_page=True)
 
     # silence: the station and its bays show offline, without a reload
     st.stop_heartbeat()
@@ -133,7 +143,7 @@ def test_operator_enter_moves_to_the_next_slot_and_never_starts(browser, line):
     assert page.errors == []
 
 
-def test_operator_start_reaches_the_station_and_shows_pass_fail(browser, line):
+def test_operator_start_reaches_the_station_and_shows_pass_fail(browser, line, tmp_path):
     base, _app, st = line
     page = page_for(browser, base, "olga", width=1400, height=1100)
     page.goto("/operator")
@@ -176,8 +186,7 @@ def test_operator_start_reaches_the_station_and_shows_pass_fail(browser, line):
     assert page.locator("#serial-1").input_value() == ""  # the next plate is scanned into empty slots
     assert "olga" in page.locator("#operator-name").inner_text()
     page.wait_for_timeout(200)
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SHOTS / "operator.png"), full_page=True)
+    page.screenshot(path=str(tmp_path / "operator.png"), full_page=True)
     assert page.errors == []
 
 
