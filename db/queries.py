@@ -130,13 +130,26 @@ def yields(conn: Connection, f: RunFilter) -> dict:
     First pass: attempt 1 passed. Final: the latest attempt's effective outcome is PASS (after overrides) and
     the unit was not scrapped."""
     first = runs.alias("first")
-    last = runs.alias("last")
-    latest_attempt = sa.select(sa.func.max(runs.c.attempt)).where(runs.c.serial == first.c.serial)
-    latest_attempt = latest_attempt.correlate(first).scalar_subquery()
+    if conn.dialect.name == "postgresql":
+        # One backward probe of ix_runs_serial_attempt_outcome per unit. A max(attempt) subquery in the join
+        # condition makes PostgreSQL hash-join every run ever made (1 M index entries) instead.
+        last = (
+            sa.select(runs.c.run_id, runs.c.outcome)
+            .where(runs.c.serial == first.c.serial)
+            .order_by(runs.c.attempt.desc())
+            .limit(1)
+            .lateral("last")
+        )
+        on = sa.true()
+    else:  # SQLite has no LATERAL; it runs the correlated max() as an index probe per unit anyway
+        last = runs.alias("last")
+        latest_attempt = sa.select(sa.func.max(runs.c.attempt)).where(runs.c.serial == first.c.serial)
+        latest_attempt = latest_attempt.correlate(first).scalar_subquery()
+        on = sa.and_(last.c.serial == first.c.serial, last.c.attempt == latest_attempt)
     q = (
         sa.select(first.c.serial, first.c.outcome.label("first_outcome"), last.c.run_id, last.c.outcome)
         .select_from(first)
-        .join(last, sa.and_(last.c.serial == first.c.serial, last.c.attempt == latest_attempt))
+        .join(last, on)
         .where(first.c.attempt == 1, *f.clauses(first))
     )
     rows = conn.execute(q).all()
