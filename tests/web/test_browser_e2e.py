@@ -53,6 +53,7 @@ class RealLine:
         self.heartbeat_s = heartbeat_s
         self.store = self.app = self.base = self.service = None
         self.plate: list[str] | None = None  # serials of a plate that has finished, for the records tests
+        self.plate_operator: str | None = None
         self._stack = contextlib.ExitStack()
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -187,7 +188,7 @@ class RealLine:
             assert r.status_code in (200, 201, 202), r.text
         self.wait(lambda: self.engine_bay().plates_done > done and self.engine_bay().state == "idle", timeout,
                   "the plate to finish")
-        self.plate = serials
+        self.plate, self.plate_operator = serials, "tess"
 
 
 def _end_analysis_worker() -> None:
@@ -207,7 +208,11 @@ def line():
         yield stack
     # nothing of the stack may outlive the module: its threads and the analysis worker's process
     assert not [t.name for t in threading.enumerate() if t.name in ("uvicorn", "e2e-station")]
-    assert multiprocessing.active_children() == []
+    deadline = time.monotonic() + 10
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = multiprocessing.active_children()
+    assert left == [], [(c.name, c.pid, c.exitcode) for c in left]
 
 
 @pytest.fixture(scope="module")
@@ -236,8 +241,8 @@ def shots():
 def finished_plate(line):
     """The serials of a plate the station has calibrated and stored: the operator test's, or one started
     through the API when that test did not run (e.g. -k)."""
-    if line.plate is None:
-        line.run_plate_via_api(SERIALS)
+    if line.plate is None:  # other serials: the operator test may have stored some of SERIALS before failing
+        line.run_plate_via_api([s.replace("NTE", "NTF") for s in SERIALS])
     return line.plate
 
 
@@ -304,11 +309,12 @@ def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots)
     page.screenshot(path=str(shots / "operator-running.png"), full_page=True)
 
     # the verdicts: a big PASS or FAIL per slot, the reason in plain words for a FAIL
+    # (a slot's verdict shows as soon as it is judged; the plate ends when the bay is idle again)
+    page.locator("#bay-state [data-state=idle]").wait_for(timeout=60_000)
     for i in range(1, UNITS + 1):
-        page.locator(f"#result-{i} [data-outcome]").wait_for(timeout=60_000)
+        page.locator(f"#result-{i} [data-outcome]").wait_for(timeout=5_000)
     steps = page.evaluate("window.__steps.filter(t => t.startsWith('Step '))")
     assert len(set(steps)) >= 5, steps
-    assert page.locator("#bay-state [data-state=idle]").count() == 1
     outcomes = {i: page.locator(f"#result-{i} .outcome").get_attribute("data-outcome") for i in range(1, UNITS + 1)}
     assert set(outcomes.values()) <= {"PASS", "FAIL"}, outcomes
     assert outcomes[UNITS] == "FAIL" and "PASS" in outcomes.values(), outcomes
@@ -328,7 +334,7 @@ def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots)
     page.wait_for_timeout(200)
     page.screenshot(path=str(shots / "operator.png"), full_page=True)
     assert page.errors == [] and line_page.errors == []
-    line.plate = list(SERIALS)
+    line.plate, line.plate_operator = list(SERIALS), "olga"
     line_ctx.close()
     ctx.close()
 
@@ -345,7 +351,7 @@ def test_operator_finds_the_unit_downloads_its_mcap_and_is_refused_a_disposition
     assert page.locator("details.attempt").count() == 1
     assert attempt.get_attribute("open") is not None
     assert "FAIL" in attempt.locator("summary").inner_text()
-    assert "st-e2e / bay-1 / slot 4, olga" in attempt.locator("summary").inner_text()
+    assert f"st-e2e / bay-1 / slot {UNITS}, {line.plate_operator}" in attempt.locator("summary").inner_text()
     attempt.locator("table.measurements tr.failing").first.wait_for()
     with page.expect_download() as dl:
         attempt.locator("a.download").click()
