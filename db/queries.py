@@ -49,6 +49,26 @@ class RunFilter:
         return c
 
 
+def window_join(conn: Connection, table: sa.Table, cols: tuple[str, ...], *where) -> tuple[sa.FromClause, Any]:
+    """`runs` joined to their rows of a values table (measurements, parameters) that meet `where` (conditions
+    on the table's columns): (FROM clause, the columns `cols` of the values table), for a query that restricts
+    `runs` by a RunFilter.
+
+    On PostgreSQL the values are a LATERAL subquery with OFFSET 0, which the planner cannot flatten: a nested
+    loop of one index-only probe of ix_*_run_values per run of the window. Left to itself, the planner costs
+    those probes as random heap reads (run_ids are random UUIDs) and hash-joins the window's runs to a
+    sequential scan of all the values (4 M parameters: ~1 s, where the probes take ~0.1 s)."""
+    if conn.dialect.name == "postgresql":
+        v = (
+            sa.select(*(table.c[c] for c in cols))
+            .where(table.c.run_id == runs.c.run_id, *where)
+            .offset(0)
+            .lateral("v")
+        )
+        return runs.join(v, sa.true()), v.c
+    return runs.join(table, sa.and_(table.c.run_id == runs.c.run_id, *where)), table.c
+
+
 def find_runs(conn: Connection, f: RunFilter, limit: int | None = None) -> list:
     q = sa.select(runs).where(*f.clauses()).order_by(runs.c.started_at, runs.c.seq)
     return conn.execute(q.limit(limit) if limit else q).mappings().all()
@@ -196,6 +216,8 @@ def failure_pareto(conn: Connection, f: RunFilter) -> list[dict]:
 
 def _stats(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str, ...]) -> dict:
     """n, mean and sample σ per key, in two passes (a one-pass Σx² loses σ for values like 1.0001 ± 1e-5)."""
+    if conn.dialect.name == "postgresql":
+        return _stats_from_groups(_pg_groups(conn, table, f, keys), len(keys))
     base = (
         sa.select(*(table.c[k] for k in keys), table.c.value)
         .join(runs, runs.c.run_id == table.c.run_id)
@@ -223,29 +245,72 @@ def _stats(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str, ...
     q = q.group_by(agg.c.n, agg.c.mean)
     out = {}
     for r in conn.execute(q):
-        sigma = math.sqrt(r.ss / (r.n - 1)) if r.n > 1 else None
-        if sigma is not None and sigma <= 1e-12 * abs(r.mean):
-            sigma = 0.0  # constant values: what is left is the rounding of the database's avg()
-        out[tuple(getattr(r, k) for k in keys)] = {
-            "n": r.n,
-            "mean": float(r.mean),
-            "sigma": sigma,
-            "min": r.lo,
-            "max": r.hi,
-        }
+        out[tuple(getattr(r, k) for k in keys)] = _moments(r.n, float(r.mean), r.ss, r.lo, r.hi)
     return out
 
 
-def _limits(conn: Connection, f: RunFilter) -> dict[str, tuple]:
+def _moments(n: int, mean: float, ss: float, lo: float, hi: float) -> dict:
+    sigma = math.sqrt(ss / (n - 1)) if n > 1 else None
+    if sigma is not None and sigma <= 1e-12 * abs(mean):
+        sigma = 0.0  # constant values: what is left is the rounding of the database's avg()
+    return {"n": n, "mean": mean, "sigma": sigma, "min": lo, "max": hi}
+
+
+def _pg_groups(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str, ...]) -> list:
+    """PostgreSQL, one pass over the window's values: per group of `keys`, the rows (`rows`, for the limits,
+    nulls included) and the values' count, sum, min, max and var_samp. PostgreSQL's var_samp(float8) is
+    Youngs-Cramer's updating algorithm, as stable as two passes (no Σx² cancellation), so the values are read
+    once instead of twice (the two-pass self-join read every index entry of the window twice)."""
+    src, c = window_join(conn, table, (*keys, "value"))
+    v = c.value
     q = (
-        sa.select(measurements.c.name, measurements.c.low, measurements.c.high, sa.func.count().label("n"))
-        .join(runs, runs.c.run_id == measurements.c.run_id)
+        sa.select(
+            *(c[k] for k in keys),
+            sa.func.count().label("rows"),
+            sa.func.count(v).label("n"),
+            sa.func.sum(v).label("sx"),
+            sa.func.var_samp(v).label("var"),
+            sa.func.min(v).label("lo"),
+            sa.func.max(v).label("hi"),
+        )
+        .select_from(src)
         .where(*f.clauses())
-        .group_by(measurements.c.name, measurements.c.low, measurements.c.high)
+        .group_by(*(c[k] for k in keys))
     )
+    return conn.execute(q).all()
+
+
+def _stats_from_groups(rows: list, nkeys: int) -> dict:
+    """Combine the groups of `_pg_groups` that share their first `nkeys` keys (Chan et al.'s pairwise update:
+    M2 = Σ M2ᵢ + Σ nᵢ (meanᵢ − mean)², exact in exact arithmetic and stable in floating point)."""
+    by_key: dict[tuple, list] = {}
+    for r in rows:
+        if r.n:
+            by_key.setdefault(tuple(r[:nkeys]), []).append(r)
+    out = {}
+    for key, gs in by_key.items():
+        n = sum(g.n for g in gs)
+        mean = math.fsum(g.sx for g in gs) / n if len(gs) > 1 else gs[0].sx / n
+        ss = math.fsum((g.var or 0.0) * (g.n - 1) + g.n * (g.sx / g.n - mean) ** 2 for g in gs) if len(gs) > 1 \
+            else (gs[0].var or 0.0) * (n - 1)
+        out[key] = _moments(n, mean, ss, min(g.lo for g in gs), max(g.hi for g in gs))
+    return out
+
+
+def _limits(conn: Connection, f: RunFilter, groups: list | None = None) -> dict[str, tuple]:
+    """name -> (low, high, limits_vary); `groups` are `_pg_groups` rows by (name, low, high) when at hand."""
+    if groups is None:
+        src, c = window_join(conn, measurements, ("name", "low", "high"))
+        q = (
+            sa.select(c.name, c.low, c.high, sa.func.count().label("rows"))
+            .select_from(src)
+            .where(*f.clauses())
+            .group_by(c.name, c.low, c.high)
+        )
+        groups = conn.execute(q).all()
     seen: dict[str, Counter] = {}
-    for r in conn.execute(q):
-        seen.setdefault(r.name, Counter())[(r.low, r.high)] += r.n
+    for r in groups:
+        seen.setdefault(r.name, Counter())[(r.low, r.high)] += r.rows
     # The most used limits; `limits_vary` flags a population that was judged against several recipes' limits.
     return {name: (*c.most_common(1)[0][0], len(c) > 1) for name, c in seen.items()}
 
@@ -281,4 +346,7 @@ def parameter_stats(conn: Connection, f: RunFilter) -> list[dict]:
 
 
 def measurement_stats(conn: Connection, f: RunFilter) -> list[dict]:
+    if conn.dialect.name == "postgresql":  # the statistics and the limits from one pass over the values
+        groups = _pg_groups(conn, measurements, f, ("name", "low", "high"))
+        return _with_limits(_stats_from_groups(groups, 1), _limits(conn, f, groups), ("name",))
     return _with_limits(_stats(conn, measurements, f, ("name",)), _limits(conn, f), ("name",))

@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
 from db import chain
-from db.queries import RunFilter
+from db.queries import RunFilter, window_join
 from db.schema import audit_events, dispositions, measurements, parameters, runs
 from db.status import effective_outcomes
 
@@ -175,15 +175,27 @@ def values_in_order(conn: Connection, f: RunFilter, table: str, name: str, sourc
     """The latest `limit` values of one parameter (with its source) or measurement, returned oldest first;
     (points, truncated)."""
     t = _value_table(table)
-    where = [t.c.name == name, t.c.value.is_not(None), *f.clauses()]
+    on = [t.c.name == name, t.c.value.is_not(None)]
     if table == "parameter" and source is not None:
-        where.append(t.c.source == source)
-    q = (sa.select(runs.c.started_at, runs.c.serial, runs.c.attempt, runs.c.run_id, t.c.value)
-         .join(runs, runs.c.run_id == t.c.run_id).where(*where)
+        on.append(t.c.source == source)
+    src, c = window_join(conn, t, ("value",), *on)
+    where = f.clauses()
+    if conn.dialect.name == "postgresql":
+        # the text as chain.ts and str(UUID) give it, made by the database: building 20,000 points (a histogram's
+        # default) in Python from datetimes and UUIDs took longer than the query
+        at = sa.func.to_char(sa.func.timezone("UTC", runs.c.started_at), 'YYYY-MM-DD"T"HH24:MI:SS.US"Z"')
+        cols = (at, runs.c.serial, runs.c.attempt, sa.cast(runs.c.run_id, sa.Text), c.value)
+    else:
+        cols = (runs.c.started_at, runs.c.serial, runs.c.attempt, runs.c.run_id, c.value)
+    q = (sa.select(*cols).select_from(src).where(*where)
          .order_by(runs.c.started_at.desc(), runs.c.seq.desc()).limit(limit + 1))
     rows = conn.execute(q).all()
-    pts = [{"at": chain.ts(r.started_at), "serial": r.serial, "attempt": r.attempt, "run_id": str(r.run_id),
-            "value": r.value} for r in rows[:limit]]
+    if conn.dialect.name == "postgresql":
+        pts = [{"at": at, "serial": serial, "attempt": attempt, "run_id": run_id, "value": value}
+               for at, serial, attempt, run_id, value in rows[:limit]]
+    else:
+        pts = [{"at": chain.ts(r[0]), "serial": r[1], "attempt": r[2], "run_id": str(r[3]), "value": r[4]}
+               for r in rows[:limit]]
     pts.reverse()
     return pts, len(rows) > limit
 
@@ -191,10 +203,9 @@ def values_in_order(conn: Connection, f: RunFilter, table: str, name: str, sourc
 def limits_for(conn: Connection, f: RunFilter, name: str) -> dict:
     """The limits the measurement of this name was judged against most often in the window (parameters take
     their measurement's limits); `limits_vary` when several recipes' limits were in use."""
-    q = (sa.select(measurements.c.low, measurements.c.high, measurements.c.unit, sa.func.count().label("n"))
-         .join(runs, runs.c.run_id == measurements.c.run_id)
-         .where(measurements.c.name == name, *f.clauses())
-         .group_by(measurements.c.low, measurements.c.high, measurements.c.unit))
+    src, c = window_join(conn, measurements, ("low", "high", "unit"), measurements.c.name == name)
+    q = (sa.select(c.low, c.high, c.unit, sa.func.count().label("n")).select_from(src)
+         .where(*f.clauses()).group_by(c.low, c.high, c.unit))
     seen = Counter()
     for r in conn.execute(q):
         seen[(r.low, r.high, r.unit)] += r.n
@@ -232,11 +243,11 @@ def histogram(values: list[float], bins: int) -> dict:
 def value_names(conn: Connection, f: RunFilter) -> list[dict]:
     """The parameters (name, source) and measurements that have values in the window."""
     out = []
-    qp = (sa.select(parameters.c.name, parameters.c.source, parameters.c.unit).distinct()
-          .join(runs, runs.c.run_id == parameters.c.run_id).where(*f.clauses()))
+    src, c = window_join(conn, parameters, ("name", "source", "unit"))
+    qp = sa.select(c.name, c.source, c.unit).select_from(src).where(*f.clauses()).distinct()
     out += [{"table": "parameter", "name": r.name, "source": r.source, "unit": r.unit} for r in conn.execute(qp)]
-    qm = (sa.select(measurements.c.name, measurements.c.unit).distinct()
-          .join(runs, runs.c.run_id == measurements.c.run_id).where(*f.clauses()))
+    src, c = window_join(conn, measurements, ("name", "unit"))
+    qm = sa.select(c.name, c.unit).select_from(src).where(*f.clauses()).distinct()
     out += [{"table": "measurement", "name": r.name, "source": None, "unit": r.unit} for r in conn.execute(qm)]
     seen, uniq = set(), []
     for d in sorted(out, key=lambda d: (d["table"] != "parameter", d["name"], d["source"] or "")):

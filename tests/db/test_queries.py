@@ -149,3 +149,85 @@ def test_cli_show_and_export(day, tmp_path, capsys):
     )
     assert [r["serial"] for r in json.loads(target.read_text())["runs"]] == ["NTA000011", "NTA000012"]
     assert cli_main(["records", "--db", url, "show", "NTX999999"]) == 1
+
+
+def _reference(store, f):
+    """The window's complete records, read one by one (no window query): what the analytics must agree with."""
+    from db.queries import load_record
+
+    with store.engine.connect() as conn:
+        rows = find_runs(conn, f)
+        return [(r, load_record(conn, r["run_id"])) for r in rows]
+
+
+def test_window_queries_agree_with_the_records(day):
+    """value_names, values_in_order, limits_for and the Cpk statistics (LATERAL probes and one-pass var_samp
+    on PostgreSQL, joins and two passes on SQLite) give what the records themselves give."""
+    from collections import Counter
+
+    from db import chain
+    from db import web_queries as wq
+
+    store, _ = day
+    ref = _reference(store, DAY1)
+    with store.engine.connect() as conn:
+        names = wq.value_names(conn, DAY1)
+        pts, truncated = wq.values_in_order(conn, DAY1, "parameter", "accel.bias.x", "host", 5)
+        all_pts, all_truncated = wq.values_in_order(conn, DAY1, "measurement", "accel.bias.x", None, 1000)
+        limits = wq.limits_for(conn, DAY1, "accel.bias.x")
+        pstats = parameter_stats(conn, DAY1)
+        mstats = measurement_stats(conn, DAY1)
+        buckets = wq.yield_buckets(conn, DAY1, "hour")
+        total = yields(conn, DAY1)
+
+    expected_names = {("parameter", p.name, p.source, p.unit) for _, rec in ref for p in rec.parameters}
+    expected_names |= {("measurement", m.name, None, m.unit) for _, rec in ref for m in rec.measurements}
+    assert [(n["table"], n["name"], n["source"], n["unit"]) for n in names] == sorted(
+        expected_names, key=lambda n: (n[0] != "parameter", n[1], n[2] or ""))
+
+    def points(table, name, source):
+        out = []
+        for r, rec in sorted(ref, key=lambda x: (x[0]["started_at"], x[0]["seq"])):
+            for v in rec.parameters if table == "parameter" else rec.measurements:
+                if v.name == name and (source is None or v.source == source) and v.value is not None:
+                    out.append({"at": chain.ts(r["started_at"]), "serial": r["serial"], "attempt": r["attempt"],
+                                "run_id": str(r["run_id"]), "value": v.value})
+        return out
+
+    expected = points("parameter", "accel.bias.x", "host")
+    assert len(expected) > 5 and (pts, truncated) == (expected[-5:], True)
+    assert (all_pts, all_truncated) == (points("measurement", "accel.bias.x", None), False)
+    seen = Counter((m.low, m.high, m.unit) for _, rec in ref for m in rec.measurements if m.name == "accel.bias.x")
+    (low, high, unit), _ = seen.most_common(1)[0]
+    assert limits == {"low": low, "high": high, "unit": unit, "limits_vary": len(seen) > 1}
+
+    def check(stats, values_of):
+        assert stats
+        for s in stats:
+            values = values_of(s)
+            assert (s["n"], s["min"], s["max"]) == (len(values), min(values), max(values))
+            assert s["mean"] == pytest.approx(statistics.fmean(values), rel=1e-12, abs=1e-15)
+            if len(set(values)) == 1:
+                assert s["sigma"] == 0.0 and s["cpk"] is None
+            else:
+                assert s["sigma"] == pytest.approx(statistics.stdev(values), rel=1e-9)
+
+    check(pstats, lambda s: [p.value for _, rec in ref for p in rec.parameters
+                             if (p.name, p.source) == (s["name"], s["source"])])
+    check(mstats, lambda s: [m.value for _, rec in ref for m in rec.measurements
+                             if m.name == s["name"] and m.value is not None])
+    assert sum(b["units"] for b in buckets) == total["units"]
+    assert sum(b["final_pass"] for b in buckets) == total["final_pass"]
+
+
+def test_sigma_of_values_close_together(store):
+    """1.0001 ± 1e-5: a one-pass Σx² would lose σ; var_samp (PostgreSQL) and two passes (SQLite) keep it."""
+    values = [1.0001 + 1e-5 * (i % 7 - 3) for i in range(40)]
+    for i, v in enumerate(values):
+        store.write_run(make_record(f"NTB{i:06d}", "PASS", i, bias=v))
+    with store.engine.connect() as conn:
+        s = {r["name"]: r for r in measurement_stats(conn, DAY1)}["accel.bias.x"]
+        p = {(r["name"], r["source"]): r for r in parameter_stats(conn, DAY1)}[("accel.bias.x", "host")]
+    for r in (s, p):
+        assert r["n"] == 40 and r["mean"] == pytest.approx(statistics.fmean(values), rel=1e-14)
+        assert r["sigma"] == pytest.approx(statistics.stdev(values), rel=1e-8)
