@@ -39,7 +39,8 @@ class StationService:
         self._changed = asyncio.Event()
         self._stopping = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
-        self._closing = False
+        self._closing = False  # no new work
+        self._loops_stop = False  # the cycles are over: the report and feed loops end
         self.reports_sent = 0
 
     # ---- life cycle ------------------------------------------------------------------------------------
@@ -109,12 +110,15 @@ class StationService:
                     b.engine.abort("the station is shutting down")
             if pending:
                 await asyncio.wait(pending, timeout=60)
+        # the loops end on a flag: a cancel can be swallowed on 3.11 by a wait_for whose wait just finished
+        self._loops_stop = True
         self._changed.set()
-        for t in self._tasks:
+        _, late = await asyncio.wait(self._tasks, timeout=3.0) if self._tasks else (set(), set())
+        for t in late:
             t.cancel()
-        for t in self._tasks:
+        for t in late:
             with contextlib.suppress(BaseException):
-                await t
+                await asyncio.wait_for(t, 5.0)
         with contextlib.suppress(Exception):
             await self._send_report()  # the last word: idle, nothing in hand
         if self.link is not None:
@@ -173,7 +177,7 @@ class StationService:
     async def _feed_loop(self) -> None:
         """Idle bays that take batch work get the next plate of the station's own queue."""
         idle_s = self.cfg.queue.idle_s
-        while True:
+        while not self._loops_stop:
             await asyncio.sleep(0.2)
             if self._closing:
                 continue
@@ -204,9 +208,11 @@ class StationService:
         if self.link is None:
             return
         heartbeat = self.cfg.dashboard.heartbeat_s
-        while True:
+        while not self._loops_stop:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._changed.wait(), timeout=heartbeat)
+            if self._loops_stop:
+                return
             self._changed.clear()
             await asyncio.sleep(0.02)  # let a burst of changes go out as one report
             with contextlib.suppress(LinkError):
