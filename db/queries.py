@@ -69,6 +69,19 @@ def window_join(conn: Connection, table: sa.Table, cols: tuple[str, ...], *where
     return runs.join(table, sa.and_(table.c.run_id == runs.c.run_id, *where)), table.c
 
 
+def window_rows(conn: Connection, q) -> list:
+    """All rows of a query over a window's values. On PostgreSQL with JIT off for it: these queries are costed
+    above jit_above_cost (a probe per run), and compiling them took 20–60 ms of a 100–300 ms query for
+    nothing (they evaluate a few simple expressions per row). The setting is restored afterwards (an error
+    aborts the transaction, whose rollback undoes it)."""
+    if conn.dialect.name != "postgresql":
+        return conn.execute(q).all()
+    prev = conn.exec_driver_sql("SELECT current_setting('jit'), set_config('jit', 'off', true)").scalar()
+    rows = conn.execute(q).all()
+    conn.execute(sa.select(sa.func.set_config("jit", prev, True)))
+    return rows
+
+
 def find_runs(conn: Connection, f: RunFilter, limit: int | None = None) -> list:
     q = sa.select(runs).where(*f.clauses()).order_by(runs.c.started_at, runs.c.seq)
     return conn.execute(q.limit(limit) if limit else q).mappings().all()
@@ -277,7 +290,25 @@ def _pg_groups(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str,
         .where(*f.clauses())
         .group_by(*(c[k] for k in keys))
     )
-    return conn.execute(q).all()
+    return window_rows(conn, q)
+
+
+_GROUPS_MEMO = "db.queries.measurement_groups"
+
+
+def _measurement_groups(conn: Connection, f: RunFilter) -> list:
+    """PostgreSQL: `_pg_groups` of the measurements by (name, low, high), which give both their statistics and
+    the limits, kept until the connection's transaction ends: the Cpk table asks parameter_stats (for the
+    limits) then measurement_stats on one connection, and the second would read every measurement of the
+    window again (the pass costs ~17 k index pages a week at 1 M runs). Both answers then come from one read."""
+    trans = conn.get_transaction()
+    memo = conn.info.get(_GROUPS_MEMO)
+    if memo is not None and trans is not None and memo[0] is trans and trans.is_active and memo[1] == f:
+        return memo[2]
+    groups = _pg_groups(conn, measurements, f, ("name", "low", "high"))
+    if trans is not None:
+        conn.info[_GROUPS_MEMO] = (trans, f, groups)  # the reference keeps `trans` from being another's id
+    return groups
 
 
 def _stats_from_groups(rows: list, nkeys: int) -> dict:
@@ -307,7 +338,7 @@ def _limits(conn: Connection, f: RunFilter, groups: list | None = None) -> dict[
             .where(*f.clauses())
             .group_by(c.name, c.low, c.high)
         )
-        groups = conn.execute(q).all()
+        groups = window_rows(conn, q)
     seen: dict[str, Counter] = {}
     for r in groups:
         seen.setdefault(r.name, Counter())[(r.low, r.high)] += r.rows
@@ -342,11 +373,12 @@ def _with_limits(stats: dict, limits: dict, keys: tuple[str, ...]) -> list[dict]
 def parameter_stats(conn: Connection, f: RunFilter) -> list[dict]:
     """Per (name, source): n, mean, σ, min, max and Cpk against the limits of the measurement of that name."""
     keys = ("name", "source")
-    return _with_limits(_stats(conn, parameters, f, keys), _limits(conn, f), keys)
+    groups = _measurement_groups(conn, f) if conn.dialect.name == "postgresql" else None
+    return _with_limits(_stats(conn, parameters, f, keys), _limits(conn, f, groups), keys)
 
 
 def measurement_stats(conn: Connection, f: RunFilter) -> list[dict]:
     if conn.dialect.name == "postgresql":  # the statistics and the limits from one pass over the values
-        groups = _pg_groups(conn, measurements, f, ("name", "low", "high"))
+        groups = _measurement_groups(conn, f)
         return _with_limits(_stats_from_groups(groups, 1), _limits(conn, f, groups), ("name",))
     return _with_limits(_stats(conn, measurements, f, ("name",)), _limits(conn, f), ("name",))

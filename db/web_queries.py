@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
 from db import chain
-from db.queries import RunFilter, window_join
+from db.queries import RunFilter, window_join, window_rows
 from db.schema import audit_events, dispositions, measurements, parameters, runs
 from db.status import effective_outcomes
 
@@ -189,7 +189,7 @@ def values_in_order(conn: Connection, f: RunFilter, table: str, name: str, sourc
         cols = (runs.c.started_at, runs.c.serial, runs.c.attempt, runs.c.run_id, c.value)
     q = (sa.select(*cols).select_from(src).where(*where)
          .order_by(runs.c.started_at.desc(), runs.c.seq.desc()).limit(limit + 1))
-    rows = conn.execute(q).all()
+    rows = window_rows(conn, q)
     if conn.dialect.name == "postgresql":
         pts = [{"at": at, "serial": serial, "attempt": attempt, "run_id": run_id, "value": value}
                for at, serial, attempt, run_id, value in rows[:limit]]
@@ -207,7 +207,7 @@ def limits_for(conn: Connection, f: RunFilter, name: str) -> dict:
     q = (sa.select(c.low, c.high, c.unit, sa.func.count().label("n")).select_from(src)
          .where(*f.clauses()).group_by(c.low, c.high, c.unit))
     seen = Counter()
-    for r in conn.execute(q):
+    for r in window_rows(conn, q):
         seen[(r.low, r.high, r.unit)] += r.n
     if not seen:
         return {"low": None, "high": None, "unit": None, "limits_vary": False}
@@ -245,10 +245,12 @@ def value_names(conn: Connection, f: RunFilter) -> list[dict]:
     out = []
     src, c = window_join(conn, parameters, ("name", "source", "unit"))
     qp = sa.select(c.name, c.source, c.unit).select_from(src).where(*f.clauses()).distinct()
-    out += [{"table": "parameter", "name": r.name, "source": r.source, "unit": r.unit} for r in conn.execute(qp)]
+    out += [{"table": "parameter", "name": r.name, "source": r.source, "unit": r.unit}
+            for r in window_rows(conn, qp)]
     src, c = window_join(conn, measurements, ("name", "unit"))
     qm = sa.select(c.name, c.unit).select_from(src).where(*f.clauses()).distinct()
-    out += [{"table": "measurement", "name": r.name, "source": None, "unit": r.unit} for r in conn.execute(qm)]
+    out += [{"table": "measurement", "name": r.name, "source": None, "unit": r.unit}
+            for r in window_rows(conn, qm)]
     seen, uniq = set(), []
     for d in sorted(out, key=lambda d: (d["table"] != "parameter", d["name"], d["source"] or "")):
         key = (d["table"], d["name"], d["source"])

@@ -231,3 +231,16 @@ def test_sigma_of_values_close_together(store):
     for r in (s, p):
         assert r["n"] == 40 and r["mean"] == pytest.approx(statistics.fmean(values), rel=1e-14)
         assert r["sigma"] == pytest.approx(statistics.stdev(values), rel=1e-8)
+
+
+def test_cpk_statistics_see_runs_stored_after_the_last_transaction(day):
+    """PostgreSQL reuses the window's measurement groups from parameter_stats in measurement_stats, only within
+    one transaction: the next transaction on the same connection reads the values again."""
+    store, _ = day
+    with store.engine.connect() as conn:
+        before = {s["name"]: s["n"] for s in measurement_stats(conn, DAY1)}
+        conn.rollback()
+        store.write_run(make_record("NTA000099", "PASS", 120))
+        parameter_stats(conn, DAY1)
+        after = {s["name"]: s["n"] for s in measurement_stats(conn, DAY1)}
+    assert after["accel.bias.x"] == before["accel.bias.x"] + 1
