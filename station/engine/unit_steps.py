@@ -295,6 +295,15 @@ def shared_analysis_pool() -> ProcessPoolExecutor:
         return _shared_pool
 
 
+def shutdown_analysis_pool() -> None:
+    """End the process's analysis worker (a test or an embedding program that must leave no process)."""
+    with _shared_lock:
+        pool = _shared_pool
+    if pool is not None:
+        _discard_shared_pool(pool)
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _discard_shared_pool(pool) -> None:
     global _shared_pool
     with _shared_lock:

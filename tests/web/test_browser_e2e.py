@@ -132,16 +132,7 @@ class RealLine:
         self._ready.set()
         if self._error is None:
             await self._stop.wait()
-        # shutdown aborts a cycle in hand, stops the simulator and closes its ptys. It sets `_changed` and then
-        # cancels the report loop parked in wait_for(_changed.wait()); on Python 3.11 wait_for then returns the
-        # finished wait and swallows the cancel, and the loop runs on for ever. Cancelling again once it is
-        # parked anew gets through, so a test stack always stops.
-        down = asyncio.create_task(self.service.shutdown(grace_s=0))
-        while not down.done():
-            await asyncio.wait({down}, timeout=1.0)
-            for t in self.service._tasks:
-                t.cancel()
-        down.result()
+        await self.service.shutdown(grace_s=0)  # aborts a cycle in hand, stops the simulator, closes its ptys
 
     def _stop_station(self) -> None:
         if self._thread is None:
@@ -193,12 +184,9 @@ class RealLine:
 
 def _end_analysis_worker() -> None:
     """The engine keeps one analysis process for the life of the process; a test stack must not leave it."""
-    from station.engine import unit_steps
+    from station.engine.unit_steps import shutdown_analysis_pool
 
-    pool = unit_steps._shared_pool
-    if pool is not None:
-        unit_steps._discard_shared_pool(pool)
-        pool.shutdown(wait=True, cancel_futures=True)
+    shutdown_analysis_pool()
 
 
 # ---- fixtures ----------------------------------------------------------------------------------------------
