@@ -179,11 +179,26 @@ def yields(conn: Connection, f: RunFilter) -> dict:
         latest_attempt = sa.select(sa.func.max(runs.c.attempt)).where(runs.c.serial == first.c.serial)
         latest_attempt = latest_attempt.correlate(first).scalar_subquery()
         on = sa.and_(last.c.serial == first.c.serial, last.c.attempt == latest_attempt)
+    disposed = first.c.serial.in_(sa.select(dispositions.c.serial))
+    passed = sa.case((first.c.outcome == "PASS", 1), else_=0)
+    # Counted in the database; only the (few) units with a disposition come back one by one, since overrides
+    # and scraps decide their final outcome (a unit without any: its latest attempt's recorded outcome).
     q = (
-        sa.select(first.c.serial, first.c.outcome.label("first_outcome"), last.c.run_id, last.c.outcome)
+        sa.select(
+            sa.func.count().label("units"),
+            sa.func.sum(passed).label("fp"),
+            sa.func.sum(sa.case((sa.and_(last.c.outcome == "PASS", ~disposed), 1), else_=0)).label("final"),
+        )
         .select_from(first)
         .join(last, on)
         .where(first.c.attempt == 1, *f.clauses(first))
+    )
+    counts = conn.execute(q).one()
+    q = (
+        sa.select(first.c.serial, last.c.run_id, last.c.outcome)
+        .select_from(first)
+        .join(last, on)
+        .where(first.c.attempt == 1, disposed, *f.clauses(first))
     )
     rows = conn.execute(q).all()
     dq = (
@@ -198,9 +213,7 @@ def yields(conn: Connection, f: RunFilter) -> dict:
     by_serial: dict[str, list] = {}
     for d in conn.execute(dq):
         by_serial.setdefault(d.serial, []).append(d)
-    units = len(rows)
-    fp = sum(1 for r in rows if r.first_outcome == "PASS")
-    final = 0
+    units, fp, final = counts.units, int(counts.fp or 0), int(counts.final or 0)
     for r in rows:
         ds = by_serial.get(r.serial, [])
         if not any(d.kind == "scrap" for d in ds) and effective_outcomes([r], ds)[r.run_id] == "PASS":
