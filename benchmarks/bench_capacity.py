@@ -254,6 +254,8 @@ def run_capacity(n_bays: int, speed: float, log) -> dict:
             "units_with_loss": sum(1 for r in recs if (r["sample_loss"] or 0) > 0),
             "max_sample_loss": max((r["sample_loss"] or 0.0) for r in recs),
             "crc_errors": sum(v["crc_errors"] for v in link.values()),
+            # units the engine gave up on for their link (timeouts, lost link): not counted as gaps
+            "link_failures": sum(1 for r in recs if (r["failure_code"] or "").startswith("LINK")),
             "units_with_frame_errors": sum(1 for r in recs if (r["frame_error_rate"] or 0) > 0),
             "units_missing_link_channel": units - len(link),
             "cycle_wall_s": {"min": round(min(cycles), 2), "max": round(max(cycles), 2),
@@ -333,14 +335,16 @@ def predicted() -> dict:
 
 # ---- report --------------------------------------------------------------------------------------------
 def table(results: dict) -> str:
-    hdr = (f"{'run':<12}{'units':>6}{'dropped':>9}{'crc':>5}{'outcomes':>22}{'station%':>10}{'sim%':>7}"
+    hdr = (f"{'run':<12}{'units':>6}{'dropped':>9}{'crc':>5}{'link fail':>10}{'outcomes':>22}"
+           f"{'station%':>10}{'sim%':>7}"
            f"{'st ms/u/s':>10}{'sim ms/u/s':>11}{'cycle s':>9}{'load start→end':>18}")
     lines = [hdr, "-" * len(hdr)]
     for key, r in sorted(results["runs"].items(), key=lambda kv: (kv[1]["speed"], kv[1]["bays"])):
         s = r.get("cpu_steady") or {}
         oc = ",".join(f"{k}:{v}" for k, v in sorted(r["outcomes"].items()))
         la = f"{r['load']['load_at_start'][0]:.2f}→{r['load']['load_at_end'][0]:.2f}"
-        lines.append(f"{key:<12}{r['units']:>6}{r['dropped_samples']:>9}{r['crc_errors']:>5}{oc:>22}"
+        lines.append(f"{key:<12}{r['units']:>6}{r['dropped_samples']:>9}{r['crc_errors']:>5}"
+                     f"{r.get('link_failures', '?'):>10}{oc:>22}"
                      f"{s.get('station_cpu_pct', float('nan')):>10}{s.get('sim_cpu_pct', float('nan')):>7}"
                      f"{r.get('station_ms_per_unit_s', float('nan')):>10}{r.get('sim_ms_per_unit_s', float('nan')):>11}"
                      f"{r['cycle_wall_s']['mean']:>9}{la:>18}")
@@ -376,7 +380,11 @@ def main() -> None:
     p.add_argument("--no-wait", action="store_true", help="do not wait for a quiet machine (smoke tests)")
     p.add_argument("--keep-going", action="store_true", help="run larger bay counts even after a dropped sample")
     p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--table", action="store_true", help="only print the table of the results file")
     a = p.parse_args()
+    if a.table:
+        print(table(json.loads(a.out.read_text())))
+        return
 
     def log(msg: str) -> None:
         print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
@@ -401,8 +409,8 @@ def main() -> None:
         a.out.write_text(json.dumps(results, indent=1) + "\n")
         log(f"{n} bays: {r['units']} units, {r['dropped_samples']} dropped, outcomes {r['outcomes']}, "
             f"station {(r.get('cpu_steady') or {}).get('station_cpu_pct')} %, load {load['load_at_end']}")
-        if (r["dropped_samples"] or r["units_with_loss"]) and not a.keep_going:
-            log("samples were dropped: not trying more bays")
+        if (r["dropped_samples"] or r["units_with_loss"] or r["link_failures"]) and not a.keep_going:
+            log("samples were dropped or links failed: not trying more bays")
             break
     print(table(results))
 
