@@ -27,11 +27,22 @@ def serve(tmp_path, name: str):
                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     journal = tmp_path / name / "inflight" / "bay-1.inflight.json"
     deadline = time.monotonic() + 60
-    while not journal.exists():  # the plate has started
-        assert p.poll() is None and time.monotonic() < deadline, (tmp_path / "serve.log").read_text()
-        time.sleep(0.1)
-    time.sleep(3.0)  # well into the cycle
+    try:
+        while not journal.exists():  # the plate has started
+            assert p.poll() is None and time.monotonic() < deadline, (tmp_path / "serve.log").read_text()
+            time.sleep(0.1)
+        time.sleep(3.0)  # well into the cycle
+    except BaseException:
+        kill(p, log)  # never leave a station behind, whatever failed
+        raise
     return p, log, serials
+
+
+def kill(p: subprocess.Popen, log) -> None:
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    log.close()
 
 
 def outcomes(tmp_path, name) -> dict[str, str]:
@@ -48,10 +59,7 @@ def test_sigterm_finishes_the_cycle_in_hand_then_exits(tmp_path):
         p.send_signal(signal.SIGTERM)
         assert p.wait(120) == 0
     finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-        log.close()
+        kill(p, log)
     text = (tmp_path / "serve.log").read_text()
     assert "shutting down after the cycles in hand" in text
     got = outcomes(tmp_path, "st-t")
@@ -66,10 +74,7 @@ def test_a_second_sigterm_aborts_the_cycle_cleanly(tmp_path):
         p.send_signal(signal.SIGTERM)
         assert p.wait(60) == 0
     finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-        log.close()
+        kill(p, log)
     got = outcomes(tmp_path, "st-u")
     assert got == {s: "ABORTED" for s in serials}, got
     assert not (tmp_path / "st-u" / "inflight" / "bay-1.inflight.json").exists()  # recorded, not interrupted
