@@ -1,14 +1,12 @@
-"""Records and audit: search runs, a unit's whole history, one run's complete record and its plots, the MCAP
-download, dispositions (appended, never editing), the audit trail, the chain's verification and exports.
+"""Records: search runs, a unit's whole history, one run's complete record and its plots, the MCAP download,
+dispositions (appended, never editing). The audit trail and chain are in web/api/audit.py, exports in
+web/api/exports.py.
 
 Nothing here changes a record: there is no PUT, PATCH or DELETE on any of these paths (the router answers
 405), and a disposition is a new row that refers to the run."""
 
 from __future__ import annotations
 
-import contextlib
-import queue
-import threading
 import uuid
 from datetime import UTC, datetime
 from pathlib import Path
@@ -16,10 +14,9 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi import Path as PathParam
-from fastapi.responses import FileResponse, StreamingResponse
+from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from db import export as db_export
 from db import queries as q
 from db import web_queries as wq
 from db.models import RunOutcome
@@ -29,7 +26,6 @@ from web.security import Principal, require
 
 Reader = Annotated[Principal, require("records.read")]
 Disposer = Annotated[Principal, require("disposition.add")]
-Auditor = Annotated[Principal, require("audit.read")]
 router = APIRouter(prefix="/api/v1", tags=["records"])
 
 SERIAL_RE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
@@ -247,145 +243,3 @@ def add_disposition(run_id: uuid.UUID, body: DispositionIn, request: Request,
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from exc
     return {"disposition": d.model_dump(mode="json"), "status": store.unit_status(d.serial).model_dump(mode="json")}
-
-
-# -- audit and chain --------------------------------------------------------------------------------------
-
-@router.get("/audit", summary="The audit trail, newest first")
-def audit(request: Request, p: Auditor,
-          target_table: Annotated[str | None, Query(pattern=r"^[a-z_]{1,64}$")] = None,
-          target_id: Annotated[str | None, Query(min_length=1, max_length=64)] = None,
-          actor: Name64 = None, action: Annotated[str | None, Query(min_length=1, max_length=64,
-                                                                    description="actions beginning with this")] = None,
-          since: Since = None, until: Until = None,
-          before_seq: Annotated[int | None, Query(ge=1, description="older than this seq (next page)")] = None,
-          limit: Annotated[int, Query(ge=1, le=500)] = 100) -> dict[str, Any]:
-    run_filter(since=since, until=until)  # validates the window
-    with request.app.state.store.engine.connect() as conn:
-        events = wq.audit_trail(conn, target_table=target_table, target_id=target_id, actor=actor,
-                                action_prefix=action, since=utc(since), until=utc(until), before_seq=before_seq,
-                                limit=limit)
-    nxt = events[-1]["seq"] if len(events) == limit else None
-    return {"events": events, "next_before_seq": nxt}
-
-
-@router.get("/chain/head", summary="The hash chain's current head (keep it outside the database)")
-def chain_head(request: Request, p: Auditor) -> dict[str, Any]:
-    head = request.app.state.store.chain_head()
-    return {"head": None if head is None else f"{head.seq}:{head.row_hash}",
-            **(head.model_dump() if head else {"seq": 0, "row_hash": None})}
-
-
-@router.get("/chain/verify", summary="Walk the hash chain and name the first row that is not as written")
-def chain_verify(request: Request, p: Auditor,
-                 expect_head: Annotated[str | None, Query(pattern=r"^\d+:[0-9a-f]{64}$",
-                                                          description="a head exported earlier, SEQ:SHA256")] = None
-                 ) -> dict[str, Any]:
-    res = request.app.state.store.verify(expect_head)
-    prob = res.problem
-    return {"ok": res.ok, "rows": res.rows, "runs": res.runs, "audit_events": res.audit_events,
-            "head": None if res.head is None else f"{res.head.seq}:{res.head.row_hash}",
-            "problem": None if prob is None else {"kind": prob.kind, "table": prob.table, "seq": prob.seq,
-                                                  "row_id": prob.row_id, "detail": prob.detail, "text": str(prob)},
-            "notes": res.notes}
-
-
-# -- exports ----------------------------------------------------------------------------------------------
-
-class _QueueWriter:
-    """A file-like object for db.export that hands chunks of ~64 KiB to the response through a bounded queue,
-    so the export streams in constant memory; `stop` (the client went away) ends the export."""
-
-    def __init__(self, q: queue.Queue, stop: threading.Event) -> None:
-        self.q, self.stop, self.buf, self.size = q, stop, [], 0
-
-    def write(self, s: str) -> int:
-        self.buf.append(s)
-        self.size += len(s)
-        if self.size >= 1 << 16:
-            self.flush()
-        return len(s)
-
-    def flush(self) -> None:
-        if self.buf:
-            self._put("".join(self.buf))
-            self.buf, self.size = [], 0
-
-    def _put(self, item) -> None:
-        while True:
-            if self.stop.is_set():
-                raise _Cancelled
-            try:
-                self.q.put(item, timeout=0.5)
-                return
-            except queue.Full:
-                continue
-
-
-class _Cancelled(Exception):
-    pass
-
-
-def _streamed(store, fn):
-    """Run `fn(conn, out)` in a thread; yield what it writes."""
-    q_: queue.Queue = queue.Queue(maxsize=16)
-    stop = threading.Event()
-    out = _QueueWriter(q_, stop)
-    done = object()
-
-    def produce():
-        try:
-            with store.engine.connect() as conn:
-                fn(conn, out)
-            out.flush()
-            out._put(done)
-        except _Cancelled:
-            pass
-        except Exception as exc:  # handed to the response, which ends the body early
-            with contextlib.suppress(_Cancelled):
-                out._put(exc)
-
-    def gen():
-        t = threading.Thread(target=produce, name="export", daemon=True)
-        t.start()
-        try:
-            while True:
-                item = q_.get()
-                if item is done:
-                    return
-                if isinstance(item, Exception):
-                    raise item
-                yield item
-        finally:
-            stop.set()
-
-    return gen()
-
-
-def _export_name(ext: str) -> str:
-    return f"nt-ars-runs-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.{ext}"
-
-
-@router.get("/export.csv", summary="Export matching runs as CSV (one row per run), streamed",
-            response_class=StreamingResponse)
-def export_csv(request: Request, p: Reader, serial: SerialPrefix = None,
-               outcome: RunOutcome | None = None, station: Name64 = None, recipe: Name64 = None,
-               since: Since = None, until: Until = None) -> StreamingResponse:
-    f = run_filter(serial, outcome, station, recipe, since, until)
-    body = _streamed(request.app.state.store, lambda conn, out: db_export.export_csv(conn, f, out))
-    return StreamingResponse(body, media_type="text/csv; charset=utf-8",
-                             headers={"Content-Disposition": f'attachment; filename="{_export_name("csv")}"'})
-
-
-@router.get("/export.json", summary="Export matching runs' complete records as JSON, streamed",
-            response_class=StreamingResponse)
-def export_json(request: Request, p: Reader, serial: SerialPrefix = None,
-                outcome: RunOutcome | None = None, station: Name64 = None, recipe: Name64 = None,
-                since: Since = None, until: Until = None) -> StreamingResponse:
-    f = run_filter(serial, outcome, station, recipe, since, until)
-    store = request.app.state.store
-    head = store.chain_head()
-    head_d = None if head is None else {"seq": head.seq, "row_hash": head.row_hash}
-    body = _streamed(store, lambda conn, out: db_export.export_json(conn, f, out, head=head_d))
-    return StreamingResponse(body, media_type="application/json",
-                             headers={"Content-Disposition": f'attachment; filename="{_export_name("json")}"'})
