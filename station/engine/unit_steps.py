@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
+import signal
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -290,7 +291,8 @@ def shared_analysis_pool() -> ProcessPoolExecutor:
     global _shared_pool
     with _shared_lock:
         if _shared_pool is None:
-            _shared_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            _shared_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                               initializer=_ignore_sigint)
             _shared_pool.submit(_warm_up)
         return _shared_pool
 
@@ -310,6 +312,12 @@ def _discard_shared_pool(pool) -> None:
         if _shared_pool is pool:
             _shared_pool = None
     pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C reaches the whole process group; the station decides when its worker ends (a traceback per
+    # worker on the operator's terminal helps nobody)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _warm_up() -> None:
