@@ -16,6 +16,7 @@ from pathlib import Path
 import httpx
 
 from db.store import RecordStore
+from tests.service import helpers
 from tests.service.helpers import fast_recipe
 from tests.web.live import FAST_PASSWORDS
 
@@ -118,13 +119,4 @@ class Line:
 
 
 def wait_until(cond, timeout: float, what: str, line: Line | None = None, period: float = 0.5):
-    deadline = time.monotonic() + timeout
-    while True:
-        if line is not None:
-            line.check_alive()
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(period)
+    return helpers.wait_until(cond, timeout, what, period, check=line.check_alive if line is not None else None)

@@ -40,3 +40,18 @@ async def wait_for(cond, timeout: float, what: str, period: float = 0.1):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
         await asyncio.sleep(period)
+
+
+def wait_until(cond, timeout: float, what: str, period: float = 0.1, check=None):
+    """The blocking twin of `wait_for`, for tests that drive the system from a plain thread. `check()` runs
+    before each look (e.g. to fail at once when a process under test has died)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if check is not None:
+            check()
+        value = cond()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(period)

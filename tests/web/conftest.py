@@ -3,11 +3,14 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import httpx
 import pytest
 
 from db.store import RecordStore
 from tests.db.conftest import db_url, empty_db_url, pg_template, sqlite_template  # noqa: F401
+from tests.web.browser import browser  # noqa: F401 - the shared headless Chromium fixture
 from tests.web.live import live_dashboard, password_of
 
 
@@ -47,3 +50,13 @@ def bearer(base: str, token: str) -> httpx.Client:
 def admin_token(store, username: str = "ada", label: str = "tests") -> str:
     """An API token for a seeded user, issued through the store (as `station users token` does)."""
     return store.create_api_token(username, label, actor="test")
+
+
+@contextmanager
+def session(base: str, username: str):
+    """`login` as a context manager: the client is closed whatever the test does."""
+    c = login(base, username)
+    try:
+        yield c
+    finally:
+        c.close()

@@ -101,3 +101,12 @@ def records_dashboard(records_data, records_store):
     """(base URL, app, store) of a live dashboard over a private copy of the records."""
     with live_dashboard(records_store, recordings_roots=[records_data.root]) as (base, app):
         yield base, app, records_store
+
+
+@pytest.fixture
+def quinn(records_dashboard):
+    """A quality engineer's session on the records dashboard."""
+    from tests.web.conftest import session
+
+    with session(records_dashboard[0], "quinn") as c:
+        yield c

@@ -4,32 +4,20 @@ first-pass 2 of 4 (NTA0070003, NTA0070004), final 3 of 4 (NTA0070001 passed its 
 from __future__ import annotations
 
 import statistics
-from contextlib import contextmanager
 
 import pytest
 
 from db.queries import cpk as cpk_of
 from tests.web import records_data as rd
-from tests.web.conftest import login
+from tests.web.conftest import session
 from tests.web.records_data import BAD_CODE, BAD_UNIT, FAIL_CODE, FAILING
 
-records_data, records_store, records_dashboard = rd.records_data, rd.records_store, rd.records_dashboard
+# the records fixtures, used by name
+records_data, records_store, records_dashboard, quinn = (rd.records_data, rd.records_store, rd.records_dashboard,
+                                                        rd.quinn)
 A = "/api/v1/analytics"
 
 
-@contextmanager
-def session(base: str, username: str):
-    c = login(base, username)
-    try:
-        yield c
-    finally:
-        c.close()
-
-
-@pytest.fixture
-def quinn(records_dashboard):
-    with session(records_dashboard[0], "quinn") as c:
-        yield c
 
 
 def test_analytics_need_analytics_read(records_dashboard):

@@ -272,19 +272,12 @@ def _audit(url):
 
 
 @pytest.fixture
-def page():
-    import shutil
-
-    sync_api = pytest.importorskip("playwright.sync_api")
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        pytest.skip("no chromium on PATH")
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
-        pg = browser.new_page()
-        pg.set_default_timeout(10_000)
-        yield pg
-        browser.close()
+def page(browser):
+    ctx = browser.new_context()
+    pg = ctx.new_page()
+    pg.set_default_timeout(10_000)
+    yield pg
+    ctx.close()
 
 
 def _page_login(page, base, username, password, next_path=None):

@@ -13,7 +13,6 @@ import asyncio
 import contextlib
 import faulthandler
 import multiprocessing
-import os
 import tempfile
 import threading
 import time
@@ -24,14 +23,11 @@ import pytest
 import sqlalchemy as sa
 
 from db.schema import dispositions, runs
-from tests.service.helpers import fast_recipe
+from tests.service.helpers import fast_recipe, wait_until
+from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted
 from tests.web.live import FAST_PASSWORDS, password_of, seed_users, serve
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--no-first-run"]
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 UNITS = 4
 SPEED = 8.0
 SERIALS = [f"NTE0000{i:02d}" for i in range(1, UNITS + 1)]
@@ -159,14 +155,7 @@ class RealLine:
 
     @staticmethod
     def wait(cond, timeout: float, what: str, period: float = 0.1):
-        deadline = time.monotonic() + timeout
-        while True:
-            got = cond()
-            if got:
-                return got
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-            time.sleep(period)
+        return wait_until(cond, timeout, what, period)
 
     def run_plate_via_api(self, serials: list[str], timeout: float = 90) -> None:
         """A plate started through the API (as the line's automation would), waited for until stored."""
@@ -203,23 +192,13 @@ def line():
     assert left == [], [(c.name, c.pid, c.exitcode) for c in left]
 
 
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.skip("needs Debian's chromium")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
 def shots():
-    if os.environ.get("NTARS_SCREENSHOTS") == "1":
-        DOCS.mkdir(parents=True, exist_ok=True)
-        yield DOCS
+    if screenshots_wanted():
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        yield SCREENSHOTS
     else:
         with tempfile.TemporaryDirectory(prefix="ntars-shots-") as tmp:
             yield Path(tmp)
@@ -350,11 +329,7 @@ def test_operator_finds_the_unit_downloads_its_mcap_and_is_refused_a_disposition
     # an operator may read, never dispose: no form, and the server refuses the request the form would send
     assert page.locator("form.disposition").count() == 0
     run_id = attempt.get_attribute("id").removeprefix("run-")
-    status = page.evaluate("""async (id) => {
-        const r = await fetch(`/api/v1/runs/${id}/dispositions`, {method: "POST", credentials: "same-origin",
-            headers: {"Content-Type": "application/json", "X-CSRF-Token": csrfToken()},
-            body: JSON.stringify({kind: "scrap", justification: "operator tries anyway"})});
-        return r.status; }""", run_id)
+    status = post_disposition_from_page(page, run_id)
     assert status == 403
     assert page.evaluate("csrfToken()") != ""  # the 403 is the role's, not a missing CSRF token
     with line.store.engine.connect() as conn:

@@ -2,33 +2,19 @@
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
 import pytest
 
+from tests.web.browser import SCREENSHOTS, screenshots_wanted
 from tests.web.live import live_dashboard, password_of
 from tests.web.test_line_api import ScriptedStation, station_token
 
 pytestmark = pytest.mark.browser
-CHROMIUM = "/usr/bin/chromium"
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 OFFLINE_AFTER_S = 1.0
 
 
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.skip("needs Debian's chromium")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                                    "--disable-component-update", "--no-first-run"])
-        yield b
-        b.close()
 
 
 @pytest.fixture
@@ -46,9 +32,9 @@ def shot_path(tmp_path: Path, name: str) -> Path:
     """docs/screenshots/<name> when NTARS_SCREENSHOTS=1, else the test's temporary directory (the page is still
     rendered). docs' line.png and operator.png come from the real station (test_browser_e2e.py); the scripted
     station here gives the picture of a faulted bay."""
-    if os.environ.get("NTARS_SCREENSHOTS") == "1":
-        DOCS.mkdir(parents=True, exist_ok=True)
-        return DOCS / name
+    if screenshots_wanted():
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        return SCREENSHOTS / name
     return tmp_path / name
 
 

@@ -5,33 +5,19 @@ NTARS_SCREENSHOTS=1 (else to the test's temporary directory, so the pages are st
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
 from tests.web import records_data as rd
+from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted
 from tests.web.live import password_of
 from tests.web.records_data import FAIL_CODE, FAILING
 
 pytestmark = pytest.mark.browser
 records_data, records_store, records_dashboard = rd.records_data, rd.records_store, rd.records_dashboard
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--no-first-run"]
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 
 
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.skip("needs Debian's chromium")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
-        yield b
-        b.close()
 
 
 def _login(browser, base: str, username: str, next_path: str):
@@ -47,9 +33,9 @@ def _login(browser, base: str, username: str, next_path: str):
 
 
 def _shots_dir(tmp_path: Path) -> Path:
-    if os.environ.get("NTARS_SCREENSHOTS") == "1":
-        DOCS.mkdir(parents=True, exist_ok=True)
-        return DOCS
+    if screenshots_wanted():
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        return SCREENSHOTS
     return tmp_path
 
 
@@ -116,11 +102,7 @@ def test_operator_is_not_offered_the_disposition_form_and_the_server_refuses(bro
     assert page.locator("form.disposition").count() == 0
     assert page.locator("a.download").count() >= 1  # operators may still read records
     run_id = page.locator("details.attempt[data-attempt='1']").get_attribute("id").removeprefix("run-")
-    status = page.evaluate("""async (id) => {
-        const r = await fetch(`/api/v1/runs/${id}/dispositions`, {method: "POST", credentials: "same-origin",
-            headers: {"Content-Type": "application/json", "X-CSRF-Token": csrfToken()},
-            body: JSON.stringify({kind: "scrap", justification: "operator tries anyway"})});
-        return r.status; }""", run_id)
+    status = post_disposition_from_page(page, run_id)
     assert status == 403
     ctx.close()
 

@@ -8,35 +8,23 @@ import io
 import json
 import os
 import uuid
-from contextlib import contextmanager
 
 import httpx
 import pytest
 
 from db.queries import load_record
 from tests.web import records_data as rd
-from tests.web.conftest import login
+from tests.web.conftest import session
 from tests.web.records_data import BAD_CODE, BAD_UNIT, FAIL_CODE, FAILING, SERIALS
 
 # the shared fixtures (module attributes, so pytest finds them here)
-records_data, records_store, records_dashboard = rd.records_data, rd.records_store, rd.records_dashboard
+# the records fixtures, used by name
+records_data, records_store, records_dashboard, quinn = (rd.records_data, rd.records_store, rd.records_dashboard,
+                                                        rd.quinn)
 
 MCAP_MAGIC = b"\x89MCAP"
 
 
-@contextmanager
-def session(base: str, username: str):
-    c = login(base, username)
-    try:
-        yield c
-    finally:
-        c.close()
-
-
-@pytest.fixture
-def quinn(records_dashboard):
-    with session(records_dashboard[0], "quinn") as c:
-        yield c
 
 
 @pytest.fixture
