@@ -299,6 +299,9 @@ def test_login_page_goes_to_next_only_if_local(dashboard, page):
     page.fill("#password", password_of("ada"))
     page.click("#submit")
     page.wait_for_url(f"{base}/admin")
+    # leave the admin page first: its requests still in flight would meet the cleared session with a 401 and
+    # send the page back to /login?next=/admin, racing the login below
+    page.goto("about:blank")
     page.context.clear_cookies()
     _page_login(page, base, "olga", password_of("olga"), next_path="//evil.example/x")
     page.wait_for_url(f"{base}/")
