@@ -73,6 +73,7 @@ class Engine:
         self.units = UnitSteps(self)
         self.pose = (0.0, 0.0)  # last commanded pose
         self.turn_start_ticks: dict[int, int] = {}
+        self.motion_ended = 0.0  # run time the last move or turn came to rest (verification waits on it)
         self.monitors_stopped = False
 
     # ---- control, from the operator, the API or a monitor ------------------------------------------
@@ -227,6 +228,7 @@ class Engine:
         try:
             status = await self.gimbal.move(outer=outer, inner=inner, velocity=velocity, accel=accel, decel=accel)
             await status.wait()
+            self.motion_ended = self.now()
         except GimbalFault as exc:
             if exc.name == "ESTOP" or (exc.status is not None and exc.status.estop):
                 raise RunInterrupted("estop", "ESTOP", f"emergency stop on the {exc.axis} axis") from exc

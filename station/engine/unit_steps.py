@@ -109,6 +109,11 @@ class UnitSteps:
 
     # ---- verification captures -----------------------------------------------------------------------
     async def verify_pose(self, step: VerifyPose) -> None:
+        # the unit's filter trails a move as it trails a calibration step (τ ≈ 0.27 s): a 0.5 s settle left up
+        # to 0.1° of the move in a ±30° pose's window, so the window waits FILTER_SETTLE_S after the motion too
+        rest = self.e.motion_ended + FILTER_SETTLE_S - self.e.now()
+        if rest > 0:
+            await self.e.sleep(rest)
         status = await self.e.gimbal.read()
         pose = (status.outer.position, status.inner.position)
         now = await self.unit_ticks()
