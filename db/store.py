@@ -165,6 +165,15 @@ class RecordStore(UsersMixin):
             conn.execute(dispositions.insert().values(**row, audit_event_id=event_id))
         return d
 
+    def record_event(self, actor: str, action: str, target_table: str, target_id: str,
+                     before: Any = None, after: Any = None) -> uuid.UUID:
+        """Append one audit event about something outside the runs (e.g. a technician clearing a
+        gimbal's e-stop); it joins the hash chain like every other event."""
+        with self.write_engine.begin() as conn:
+            event_id, _, _ = append.append_audit(conn, self.clock(), actor[:64], action[:64], target_table[:64],
+                                                 str(target_id)[:64], before, after)
+        return event_id
+
     def _check_disposer(self, conn, user: str) -> None:
         row = conn.execute(
             sa.select(users.c.role, users.c.disabled_at).where(users.c.username == user)

@@ -75,7 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     an.set_defaults(func=lambda a: _lazy("station.analyze_cmd", "analyze_command")(a.file, a.json))
 
     from db.cli import add_records_parser
+    from station.gimbal_cli import add_gimbal_parser
     from station.service.cli import add_serve_parser
+
+    add_gimbal_parser(sub)
 
     add_records_parser(sub)
     add_serve_parser(sub)

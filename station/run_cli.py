@@ -45,6 +45,12 @@ async def run_command(args, plan) -> int:
                 return EXIT_USAGE
         else:
             endpoints = BayEndpoints(args.gimbal, list(args.unit), list(args.serial))
+        from station.gimbal_cli import latch_refusal
+
+        refusal = await latch_refusal(endpoints.gimbal_url, args.speed)  # a latch is a person's to clear
+        if refusal:
+            print(f"station: {refusal}", file=sys.stderr)
+            return EXIT_USAGE
         info = StationInfo(args.station_name, args.bay, args.operator,
                            args.fixture_id or ("sim-bay" if sim else args.gimbal), __version__)
         observers = [] if args.json else [progress_observer(plan, sys.stderr)]

@@ -34,6 +34,7 @@ from .gimbal_profile import (
     DriveProfile,
     GimbalError,
     GimbalFault,
+    GimbalLatched,
     GimbalLinkError,
     GimbalRequestError,
     GimbalStatus,
@@ -43,7 +44,7 @@ from .gimbal_profile import (
 )
 
 __all__ = ["DEFAULT_PROFILE", "AxisStatus", "DriveProfile", "GimbalDriver", "GimbalError", "GimbalFault",
-           "GimbalLinkError", "GimbalRequestError", "GimbalStatus", "MoveInterrupted", "MoveStatus",
+           "GimbalLatched", "GimbalLinkError", "GimbalRequestError", "GimbalStatus", "MoveInterrupted", "MoveStatus",
            "MoveTimeout", "PositionError"]
 
 log = logging.getLogger(__name__)
@@ -219,8 +220,11 @@ class MoveStatus:
         except Exception as exc:
             self.exception = exc
             if isinstance(exc, GimbalFault | MoveTimeout | PositionError):
-                log.warning("gimbal move failed (%s): stopping %s", exc, list(self.targets))
-                await d.stop_quietly(self.targets)  # a pair must not go on with one axis faulted
+                # a pair must not go on with one axis faulted; a latched axis has halted already and
+                # gets nothing (a command to it could overwrite the alarm code that says why it stopped)
+                axes = [a for a in self.targets if self.last is None or not self.last[a].faulted]
+                log.warning("gimbal move failed (%s): stopping %s", exc, axes)
+                await d.stop_quietly(axes)
         finally:
             self._t1 = self._loop.time()
             self.done, self.success = True, self.exception is None
@@ -355,7 +359,23 @@ class GimbalDriver:
         await self.command("disable", axis)
 
     async def alarm_reset(self, axis: str | None = None) -> None:
+        """Clears a latched e-stop or alarm: a technician's action only, never the station's own."""
         await self.command("alarm_reset", axis)
+
+    async def check_not_latched(self) -> GimbalStatus:
+        """Read every axis; GimbalLatched if any holds an e-stop or an alarm. Writes nothing."""
+        st = await self.read()
+        if st.latched:
+            raise GimbalLatched(st.latched)
+        return st
+
+    async def clear_latches(self) -> tuple[GimbalStatus, GimbalStatus]:
+        """The technician's clear: ALARM RESET on the latched axes only (never ENABLE), then read the
+        drives again. Returns (before, after); `after.latched` says what did not clear."""
+        before = await self.read()
+        for a in before.latched:
+            await self.alarm_reset(a.axis)
+        return before, await self.read()
 
     async def stop(self, axis: str | None = None) -> None:
         """Controlled stop at the drive's deceleration limit; a move being watched ends MoveInterrupted."""
@@ -410,6 +430,9 @@ class GimbalDriver:
         if not targets:
             raise ValueError("move: no axis to move")
         sts = {a: await self.read_axis(a) for a in targets}
+        for st in sts.values():
+            if st.faulted:  # the drive would refuse, and its alarm code would then no longer say why it stopped
+                raise GimbalFault.from_status(st)
         goals = {}
         for a, t in targets.items():
             # Where the drive's own relative move would start: the running move's target, or where it is.

@@ -223,6 +223,17 @@ class GimbalStatus:
     def inner(self) -> AxisStatus:
         return self.axes["inner"]
 
+    @property
+    def latched(self) -> list[AxisStatus]:
+        """The axes holding an e-stop or an alarm: only a person may clear them (ALARM RESET)."""
+        return [a for a in self.axes.values() if a.faulted]
+
+
+def latch_text(st: AxisStatus) -> str:
+    """One axis' latch in words, with the drive's own code: "outer axis: E-STOP latched, alarm 5 (ESTOP)"."""
+    what = "E-STOP latched" if st.estop else "alarm latched"
+    return f"{st.axis} axis: {what}, alarm {st.alarm_code} ({st.alarm_name})"
+
 
 class GimbalError(Exception):
     """Base of the driver's errors."""
@@ -247,6 +258,14 @@ class GimbalFault(GimbalError):
     @classmethod
     def from_status(cls, st: AxisStatus) -> GimbalFault:
         return cls(st.alarm_code, st.alarm_name, st.axis, st)
+
+
+class GimbalLatched(GimbalError):
+    """The gimbal holds an e-stop or an alarm: the station refuses to start on it (a technician clears it)."""
+
+    def __init__(self, axes: list[AxisStatus]) -> None:
+        super().__init__("the gimbal is latched: " + "; ".join(latch_text(a) for a in axes))
+        self.axes = axes
 
 
 class MoveTimeout(GimbalError):

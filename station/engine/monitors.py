@@ -51,7 +51,8 @@ async def gimbal_monitor(engine) -> None:
         engine.units.emit_gimbal(status)
         for name, axis in (("outer", status.outer), ("inner", status.inner)):
             if axis.estop:
-                engine.estop(f"the gimbal's {name} axis reports an emergency stop", send=False)
+                engine.estop(f"the gimbal's {name} axis reports an emergency stop (alarm {axis.alarm_code} "
+                             f"{axis.alarm_name})", send=False)
                 return
             if axis.alarm:
                 engine.fault(f"GIMBAL_{axis.alarm_name}", f"the gimbal's {name} axis raised alarm "

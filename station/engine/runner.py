@@ -1,17 +1,19 @@
 """The engine: runs one plan on one bay (a gimbal and its plate), for every unit at once.
 
 Every way out of a run — pass, fail, abort, e-stop, fault, a crashing step, Ctrl-C — goes through
-`_cleanup`: stop and park the gimbal, stop the streams, and reboot every unit that did not pass and save so
-it comes back with its previous non-volatile calibration."""
+`_cleanup`: park the gimbal (only after a clean end: after an e-stop or a fault it sends nothing that could
+move or re-arm it), stop the streams, and reboot every unit that did not pass and save so it comes back
+with its previous non-volatile calibration."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from dataclasses import dataclass
 
-from station.devices.gimbal_profile import GimbalError, GimbalFault, MoveTimeout
+from station.devices.gimbal_profile import GimbalError, GimbalFault, GimbalLatched, MoveTimeout, latch_text
 from station.engine import documents as docs
 from station.engine.control import Interrupter, RunInterrupted
 from station.engine.monitors import gimbal_monitor, stream_pump
@@ -75,6 +77,8 @@ class Engine:
         self.turn_start_ticks: dict[int, int] = {}
         self.motion_ended = 0.0  # run time the last move or turn came to rest (verification waits on it)
         self.monitors_stopped = False
+        self._estop_task: asyncio.Future | None = None  # the operator's ESTOP write, while it is in flight
+        self.gimbal_latches: list[dict] = []  # what the drives held when the run ended (cleanup reads them)
 
     # ---- control, from the operator, the API or a monitor ------------------------------------------
     def now(self) -> float:
@@ -187,9 +191,28 @@ class Engine:
         return "success" if all(s.outcome == Outcome.PASS for s in self.slots) else "fail"
 
     async def _prepare_gimbal(self) -> None:
-        await self.gimbal.alarm_reset()
-        await self.gimbal.enable()
+        """Read the drives before anything is written: a latched e-stop or alarm is a person's to clear,
+        so the run ends here (never ALARM RESET from the station). A clean drive is enabled and homed."""
+        try:
+            status = await self.gimbal.read()
+            if status.latched:
+                raise GimbalLatched(status.latched)
+            await self.gimbal.enable()
+        except GimbalLatched as exc:
+            self._gimbal_interrupt("fault", "GIMBAL_LATCHED", f"{exc}; nothing was moved (a technician "
+                                   "clears it: station gimbal clear, or the bay's reset on the dashboard)")
+        except GimbalFault as exc:  # latched between the read and ENABLE
+            self._gimbal_interrupt("fault", f"GIMBAL_{exc.name}", f"the gimbal refused ENABLE: {exc}")
+        except GimbalError as exc:
+            self._gimbal_interrupt("fault", "GIMBAL_LINK", f"the gimbal does not answer: {exc}")
         await self._move(0.0, 0.0, self.plan.settings.get("velocity", 90.0), self.plan.settings.get("accel", 360.0))
+
+    def _gimbal_interrupt(self, kind: str, code: str, message: str):
+        """Raise a gimbal interruption, recorded in the interrupter too: cleanup must know the fixture is
+        e-stopped or faulted even when the step itself raised it (not a monitor)."""
+        exc = RunInterrupted(kind, code, message)
+        self.interrupter.interrupt(exc)
+        raise exc
 
     async def _execute(self, step) -> None:
         if isinstance(step, Move):
@@ -231,9 +254,10 @@ class Engine:
             self.motion_ended = self.now()
         except GimbalFault as exc:
             if exc.name == "ESTOP" or (exc.status is not None and exc.status.estop):
-                raise RunInterrupted("estop", "ESTOP", f"emergency stop on the {exc.axis} axis") from exc
-            raise RunInterrupted("fault", f"GIMBAL_{exc.name}", f"gimbal {exc.axis} axis: alarm {exc.code} "
-                                 f"({exc.name}) during a move to ({outer:g}, {inner:g})") from exc
+                self._gimbal_interrupt("estop", "ESTOP", f"emergency stop on the {exc.axis} axis "
+                                       f"(alarm {exc.code} {exc.name}) during a move to ({outer:g}, {inner:g})")
+            self._gimbal_interrupt("fault", f"GIMBAL_{exc.name}", f"gimbal {exc.axis} axis: alarm {exc.code} "
+                                   f"({exc.name}) during a move to ({outer:g}, {inner:g})")
         except MoveTimeout as exc:
             raise RunInterrupted("fault", "GIMBAL_MOVE_TIMEOUT", f"the gimbal did not reach ({outer:g}, "
                                  f"{inner:g}): {exc}") from exc
@@ -247,18 +271,46 @@ class Engine:
             task.cancel()
         if tasks:
             await asyncio.wait(tasks, timeout=2.0)
-        estopped = self.interrupter.reason is not None and self.interrupter.reason.kind in ("estop", "fault")
-        try:
-            if estopped:
-                await self.gimbal.stop()  # never drive a fixture that is e-stopped or faulted
-            else:
-                await self.gimbal.stop()
-                status = await self.gimbal.move(outer=0.0, inner=0.0, velocity=90.0, accel=360.0)
-                await status.wait()
-        except Exception as exc:
-            log.warning("cleanup: could not stop and park the gimbal: %s", exc)
+        await self._cleanup_gimbal()
         await self.units.cleanup()
         self.units.stop_analysis_worker()
+
+    async def _cleanup_gimbal(self) -> None:
+        """Park only after a clean end. After an e-stop or a fault nothing can move or re-arm the gimbal
+        (no START, HOME, ALARM RESET or ENABLE); a latched axis gets no command at all, since even a
+        refused one overwrites the alarm code that says why it stopped; an unlatched partner gets STOP."""
+        if self._estop_task is not None:  # the operator's ESTOP goes out before anything is read
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(asyncio.shield(self._estop_task), 2.0)
+        reason = self.interrupter.reason
+        safety = reason is not None and reason.kind in ("estop", "fault")
+        try:
+            status = await self.gimbal.read()
+        except Exception as exc:
+            log.warning("cleanup: cannot read the gimbal (%s): %s", exc, "left alone" if safety else "parking")
+            status = None
+        try:
+            if status is not None and (safety or status.latched):
+                self._note_latches(status, reason)
+                for a in status.axes.values():
+                    if not a.faulted:
+                        await self.gimbal.stop(a.axis)
+            elif not safety:
+                await self.gimbal.stop()
+                await (await self.gimbal.move(outer=0.0, inner=0.0, velocity=90.0, accel=360.0)).wait()
+        except Exception as exc:
+            log.warning("cleanup: could not stop and park the gimbal: %s", exc)
+
+    def _note_latches(self, status, reason: RunInterrupted | None) -> None:
+        """Keep the drive's own alarm codes in the record of every unit the interruption ended."""
+        if not status.latched:
+            return
+        note = "; the gimbal stays latched: " + "; ".join(latch_text(a) for a in status.latched)
+        self.gimbal_latches = [{"axis": a.axis, "estop": a.estop, "alarm_code": a.alarm_code,
+                                "alarm_name": a.alarm_name} for a in status.latched]
+        for slot in self.slots:
+            if reason is not None and slot.failure_code == reason.code and slot.failure_message:
+                slot.failure_message += note
 
     # ---- documents -----------------------------------------------------------------------------------
     def _state_changed(self, old: RunState, new: RunState, event: str) -> None:
