@@ -2,7 +2,11 @@
 
 A bay takes one plate at a time. `start` loads the plate (on a simulated bay the simulator swaps the units
 in, as an operator would), checks every serial against the retest policy, writes the in-flight journal,
-runs the plan and stores one record per unit; the status follows the engine's documents as they come."""
+runs the plan and stores one record per unit; the status follows the engine's documents as they come.
+
+A gimbal holding an e-stop or an alarm is never cleared by the station on its own: the bay faults and
+refuses plates until a technician's `reset`, which is the audited clear (ALARM RESET to the latched axes,
+then the drives are read again to say whether the latch really went)."""
 
 from __future__ import annotations
 
@@ -15,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from station import __version__
+from station.devices.gimbal import GimbalDriver
+from station.devices.gimbal_profile import AxisStatus, GimbalError, latch_text
 from station.engine.runner import StationInfo
 from station.runs import BayEndpoints, run_plate
 from station.service.journal import Journal
@@ -74,6 +80,9 @@ class BayController:
     # ---- control ---------------------------------------------------------------------------------------
     def start(self, serials: list[str | None], operator: str, batch_id: str | None = None,
               on_done=None, command_id: str | None = None) -> asyncio.Task:
+        if self.state == "faulted":
+            why = "; ".join(f"{a['code']}: {a['message']}" for a in self.alarms[-3:])
+            raise BayBusy(f"{self.name} is faulted ({why}); a technician must reset it before a plate can start")
         if self.state != "idle":
             raise BayBusy(f"{self.name} is {self.state}; a plate can start only when it is idle")
         serials = list(serials)
@@ -115,12 +124,70 @@ class BayController:
         self.engine.resume()
         self._touch()
 
-    def reset(self) -> None:
-        """A technician has looked at the fault: the bay may take work again."""
+    async def reset(self, operator: str | None = None, reason: str | None = None,
+                    command_id: str | None = None) -> str:
+        """A technician has looked at the fault: clear the gimbal's latches (ALARM RESET to the latched
+        axes only), read the drives again, and take work again only if they really cleared. Every reset
+        is an audit event with the drive's registers before and after."""
         if self.state != "faulted":
             raise BayBusy(f"{self.name} is {self.state}, not faulted")
+        before = after = None
+        try:
+            async with GimbalDriver(self.gimbal_url(), time_scale=self.ctx.speed) as g:
+                before, after = await g.clear_latches()
+        except GimbalError as exc:
+            self._audit_reset(operator, reason, command_id, before, after, False, f"the gimbal: {exc}")
+            raise BayBusy(f"{self.name} stays faulted: cannot read the gimbal: {exc}") from exc
+        still = after.latched
+        self._audit_reset(operator, reason, command_id, before, after, not still, None)
+        if still:
+            text = "; ".join(latch_text(a) for a in still)
+            self.alarms = [a for a in self.alarms if a["code"] != "GIMBAL_LATCHED"]
+            self._fault("GIMBAL_LATCHED", f"still latched after ALARM RESET: {text}")
+            raise BayBusy(f"{self.name} stays faulted: the gimbal is still latched after ALARM RESET: {text} "
+                          "(is the e-stop button still pressed?)")
         self.alarms = []
         self._set_state("idle")
+        cleared = [a.axis for a in before.latched]
+        return (f"reset {self.name}: cleared {' and '.join(cleared)} (drives read clear again)" if cleared
+                else f"reset {self.name}: the gimbal held no latch")
+
+    def gimbal_url(self) -> str:
+        if self.sim is not None:
+            m = self.sim.endpoints()["modbus"]
+            return f"tcp://{m['host']}:{m['port']}"
+        return self.endpoints.gimbal_url
+
+    async def check_gimbal(self) -> str | None:
+        """Before a plate: an idle bay whose gimbal holds an e-stop or alarm faults (with the drive's code)
+        and refuses; returns why, or None. A gimbal that does not answer is left to the run's own checks."""
+        if self.state != "idle":
+            return None
+        try:
+            async with GimbalDriver(self.gimbal_url(), timeout_s=1.0, retries=0, time_scale=self.ctx.speed) as g:
+                latched = (await g.read()).latched
+        except (GimbalError, OSError) as exc:
+            log.warning("bay %s: cannot read the gimbal before a plate: %s", self.name, exc)
+            return None
+        if not latched or self.state != "idle":
+            return None
+        text = "the gimbal is latched: " + "; ".join(latch_text(a) for a in latched)
+        self._fault("GIMBAL_LATCHED", text)
+        return f"{self.name} refuses to start: {text}; a technician must reset the bay (clears it)"
+
+    def _audit_reset(self, operator, reason, command_id, before, after, cleared: bool, error: str | None) -> None:
+        def axes(st) -> list[dict] | None:
+            return None if st is None else [_axis(a) for a in st.axes.values()]
+
+        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        try:
+            store.record_event(operator or "unknown", "bay.reset", "bays", f"{self.ctx.station}/{self.name}",
+                               before={"alarms": [{k: a[k] for k in ("code", "message")} for a in self.alarms],
+                                       "gimbal": axes(before)},
+                               after={"cleared": cleared, "gimbal": axes(after), "reason": reason,
+                                      "command_id": command_id, "error": error})
+        except Exception:  # the reset's outcome still reaches the dashboard in the ack
+            log.exception("bay %s: could not record the reset's audit event", self.name)
 
     # ---- the plate -------------------------------------------------------------------------------------
     def _refused(self, serials: list[str]) -> list[str]:
@@ -244,3 +311,8 @@ class BayController:
                 "expected_s": round(pred.total, 2), "slots": slots, "alarms": list(self.alarms)[-50:],
                 "changed_at": self.changed_at, "plate_size": self.plate_size,
                 "accepts_batch": self.accepts_batch and self.state == "idle"}
+
+
+def _axis(a: AxisStatus) -> dict:
+    return {"axis": a.axis, "status_word": a.status_word, "alarm_code": a.alarm_code, "alarm_name": a.alarm_name,
+            "estop": a.estop, "enabled": a.enabled}

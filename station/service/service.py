@@ -139,18 +139,24 @@ class StationService:
             if bay is None:
                 raise ValueError(f"station {self.name} has no bay {cmd.get('bay')!r}")
             kind = cmd.get("type")
+            message = f"{kind} accepted by {bay.name}"
             if kind == "start":
                 if self._closing:
                     raise BayBusy("the station is shutting down")
+                refusal = await bay.check_gimbal()  # a latched gimbal is a technician's to clear
+                if refusal:
+                    raise BayBusy(refusal)
                 bay.start(cmd.get("serials") or [], cmd.get("operator") or "unknown", cmd.get("batch_id"),
                           on_done=self._plate_done(cid), command_id=cid)
             elif kind == "abort":
                 bay.abort(cmd.get("reason") or f"aborted by {cmd.get('operator') or 'the dashboard'}")
-            elif kind in ("stop", "pause", "resume", "reset"):
+            elif kind == "reset":
+                message = await bay.reset(cmd.get("operator"), cmd.get("reason"), cid)
+            elif kind in ("stop", "pause", "resume"):
                 getattr(bay, kind)()
             else:
                 raise ValueError(f"unknown command {kind!r}")
-            ack = {"id": cid, "ok": True, "message": f"{kind} accepted by {bay.name}"}
+            ack = {"id": cid, "ok": True, "message": message}
         except (BayBusy, ValueError) as exc:
             ack = {"id": cid, "ok": False, "message": str(exc)[:500]}
         self.acks.append(ack)
@@ -188,6 +194,10 @@ class StationService:
                 serials = self.queue.take(bay.plate_size)
                 if not serials:
                     break
+                if await bay.check_gimbal():  # the bay is faulted now; the plate waits for another bay
+                    log.error("bay %s: the gimbal is latched; its plate goes back to the queue", bay.name)
+                    self.queue.put_back(serials)
+                    continue
                 try:
                     bay.start(serials, "queue", "local", on_done=self._plate_done(None))
                 except (BayBusy, ValueError) as exc:

@@ -152,6 +152,15 @@ def give_command(station: str, bay: str, body: CommandRequest, request: Request,
                              reason=body.reason, check_serial=st.store.policy.check_serial)
     except CommandError as exc:
         raise HTTPException(exc.status, exc.message) from exc
+    if body.type == "reset":
+        # clearing an e-stop or a gimbal alarm is a person's deliberate act: who, when, why, in the chain
+        # (the station records its own event with the drive's registers before and after the clear)
+        bay_view = next((b for s in st.hub.snapshot()["stations"] if s["station"] == station
+                         for b in s["bays"] if b["bay"] == bay), {})
+        st.store.record_event(who.username, "bay.reset", "bays", f"{station}/{bay}",
+                              before={"alarms": [{k: a.get(k) for k in ("code", "message")}
+                                                 for a in bay_view.get("alarms", [])]},
+                              after={"command_id": cmd.id, "reason": body.reason})
     return st.hub.get_command(cmd.id)
 
 

@@ -2,7 +2,7 @@
 "use strict";
 
 const KEY = "nt.operator.bay";  // the station/bay this screen drives, remembered across reloads
-let VIEW = null, PATTERN = null, CHOSEN = null, LAST_STATE = null, PENDING = null;
+let VIEW = null, PATTERN = null, CHOSEN = null, LAST_STATE = null, PENDING = null, PENDING_RESET = null;
 let lastTyped = 0;  // when a printable key last reached the Start button (a scanner typing into it)
 
 // Failure codes in plain words; anything else falls back to the station's own message.
@@ -21,6 +21,7 @@ const PLAIN = [
   [/^STEP_CRASH$/, "The station had an internal error: call a technician."],
   [/^GIMBAL_MOVE_TIMEOUT$/, "The turntable did not reach its position in time: call a technician."],
   [/^GIMBAL_LINK$/, "The station lost contact with the turntable: call a technician."],
+  [/^GIMBAL_LATCHED$/, "The turntable's emergency stop or alarm is still latched: a technician must check the fixture and reset the bay."],
   [/^GIMBAL_/, "The turntable reported a fault: call a technician."],
   [/^CAL_/, "The unit refused to store its calibration."],
   [/^readback/, "The calibration read back from the unit is not the one written to it."],
@@ -157,6 +158,27 @@ async function abort() {
   } catch (err) { say(`Not aborted: ${err.detail}`, true); }
 }
 
+// A faulted bay (an e-stop, a gimbal alarm) takes plates again only after a technician's reset: the station
+// clears the drives' latch and reads them again; the command's answer says whether it really cleared.
+function askReset() {
+  const bay = currentBay();
+  document.getElementById("reset-bay").textContent = `${CHOSEN.station} / bay ${CHOSEN.bay}`;
+  document.getElementById("reset-alarms").textContent = ((bay && bay.alarms) || []).map(a => `${a.code}: ${a.message}`).join("; ");
+  document.getElementById("reset-reason").value = "";
+  document.getElementById("confirm-reset").showModal();
+  document.getElementById("reset-no").focus();  // the safe choice has the focus
+}
+async function reset() {
+  document.getElementById("confirm-reset").close();
+  const reason = document.getElementById("reset-reason").value.trim() || null;
+  try {
+    const c = await api("POST", `/api/v1/stations/${encodeURIComponent(CHOSEN.station)}/bays/${encodeURIComponent(CHOSEN.bay)}/commands`,
+                        { type: "reset", reason });
+    PENDING_RESET = c.id;
+    say("Reset sent; the station is clearing and re-reading the drives\u2026");
+  } catch (err) { say(`Not reset: ${err.detail}`, true); }
+}
+
 // ---- drawing --------------------------------------------------------------------------------------------------
 function renderResults(bay) {
   const bySlot = Object.fromEntries((bay.slots || []).map(s => [s.slot, s]));
@@ -204,6 +226,7 @@ function render(view) {
   LAST_STATE = bay.state;
   startBtn.disabled = bay.state !== "idle" || !ME.permissions.includes("run.start");
   abortBtn.hidden = !busy || !ME.permissions.includes("run.control");
+  document.getElementById("reset").hidden = bay.state !== "faulted" || !ME.permissions.includes("run.pause");
 
   const step = bay.step ? `Step ${bay.step.index + 1} of ${bay.step.count}: ${bay.step.label}` : (bay.state === "idle" ? "Ready for a plate" : "");
   document.getElementById("step").textContent = step;
@@ -223,6 +246,11 @@ function render(view) {
     const c = (bay.commands || []).find(x => x.id === PENDING);
     if (c && c.status === "failed") { say(`The station did not start: ${c.message}`, true); PENDING = null; }
     else if (c && c.status === "ok") { say(`Running: started by ${c.operator}.`); PENDING = null; }
+  }
+  if (PENDING_RESET) {
+    const c = (bay.commands || []).find(x => x.id === PENDING_RESET);
+    if (c && c.status === "failed") { say(`Not reset: ${c.message}`, true); PENDING_RESET = null; }
+    else if (c && c.status === "ok") { say(c.message || "Reset."); PENDING_RESET = null; }
   }
 }
 
@@ -244,6 +272,9 @@ function render(view) {
   document.getElementById("abort").addEventListener("click", askAbort);
   document.getElementById("abort-yes").addEventListener("click", abort);
   document.getElementById("abort-no").addEventListener("click", () => document.getElementById("confirm-abort").close());
+  document.getElementById("reset").addEventListener("click", askReset);
+  document.getElementById("reset-yes").addEventListener("click", reset);
+  document.getElementById("reset-no").addEventListener("click", () => document.getElementById("confirm-reset").close());
   render(await api("GET", "/api/v1/line"));
   if (inputs()[0]) inputs()[0].focus();
   lineStream(render, up => document.body.classList.toggle("link-down", !up));
