@@ -8,6 +8,8 @@ import contextlib
 import json
 import signal
 import sys
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,3 +105,78 @@ async def station(*args: str, timeout: float = 240, stdin=asyncio.subprocess.DEV
         await proc.wait()
         raise
     return proc.returncode, out.decode(), err.decode()
+
+
+class LoggingProxy:
+    """A Modbus TCP proxy between the station and the simulator that logs every write the station sends:
+    (monotonic time, unit id, function code, first register, values). Reads pass unlogged. It runs on its own
+    thread and event loop, so a test's blocking Modbus calls never hold a frame back (or skew its time)."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.target = (host, port)
+        self.writes: list[tuple[float, int, int, int, list[int]]] = []
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="modbus-proxy", daemon=True)
+        self._server: asyncio.base_events.Server | None = None
+        self._tasks: set[asyncio.Task] = set()
+
+    async def start(self) -> LoggingProxy:
+        self._thread.start()
+        fut = asyncio.run_coroutine_threadsafe(asyncio.start_server(self._client, "127.0.0.1", 0), self._loop)
+        self._server = await asyncio.wrap_future(fut)
+        return self
+
+    @property
+    def url(self) -> str:
+        return f"tcp://127.0.0.1:{self._server.sockets[0].getsockname()[1]}"
+
+    async def close(self) -> None:
+        async def stop():
+            self._server.close()
+            for t in list(self._tasks):
+                t.cancel()
+            await asyncio.gather(*self._tasks, return_exceptions=True)
+
+        await asyncio.wrap_future(asyncio.run_coroutine_threadsafe(stop(), self._loop))
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        await asyncio.to_thread(self._thread.join, 5)
+        self._loop.close()
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        up_r, up_w = await asyncio.open_connection(*self.target)
+        tasks = {asyncio.create_task(self._upstream(reader, up_w)), asyncio.create_task(self._pipe(up_r, writer))}
+        self._tasks |= tasks
+        try:
+            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for t in tasks:
+                t.cancel()
+            self._tasks -= tasks
+            for w in (writer, up_w):
+                w.close()
+
+    async def _upstream(self, reader, up_w) -> None:
+        while True:
+            head = await reader.readexactly(7)  # MBAP: transaction, protocol, length, unit id
+            length, unit = int.from_bytes(head[4:6], "big"), head[6]
+            pdu = await reader.readexactly(length - 1)
+            self._log(unit, pdu)
+            up_w.write(head + pdu)
+            await up_w.drain()
+
+    async def _pipe(self, src, dst) -> None:
+        while data := await src.read(65536):
+            dst.write(data)
+            await dst.drain()
+
+    def _log(self, unit: int, pdu: bytes) -> None:
+        fc = pdu[0]
+        if fc == 6:
+            self.writes.append((time.monotonic(), unit, fc, int.from_bytes(pdu[1:3], "big"),
+                                [int.from_bytes(pdu[3:5], "big")]))
+        elif fc in (16, 23):
+            at = 5 if fc == 16 else 9  # FC23 writes after its read part: read addr, count, write addr, count
+            addr = int.from_bytes(pdu[at - 4 : at - 2], "big")
+            n = int.from_bytes(pdu[at - 2 : at], "big")
+            vals = [int.from_bytes(pdu[at + 1 + 2 * i : at + 3 + 2 * i], "big") for i in range(n)]
+            self.writes.append((time.monotonic(), unit, fc, addr, vals))

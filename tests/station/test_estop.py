@@ -18,9 +18,9 @@ from db.schema import audit_events, runs
 from db.store import RecordStore
 from tests.service.helpers import fast_recipe
 from tests.station.plate import at_step, run_sim_plate
-from tests.station.simproc import station, station_sim
+from tests.station.simproc import LoggingProxy, station, station_sim
 
-pytestmark = pytest.mark.timeout(420)
+pytestmark = pytest.mark.timeout(600)  # three runs and five CLI calls; slow on a loaded 2-core machine
 ESTOP, DRIVE_FAULT = 5, 7
 
 
@@ -50,14 +50,16 @@ async def test_an_outside_estop_stays_latched_until_a_technician_clears_it(tmp_p
     recipe = fast_recipe(tmp_path)  # 100 Hz streams: a separate simulator keeps up on a loaded machine
     async with station_sim("--units", "2", "--speed", "10", "--seed", "3") as sim:
         m = sim.master()
+        proxy = await LoggingProxy(sim.host, sim.port).start()  # every write the station sends the drives
         try:
             units = [a for p in sim.unit_ports for a in ("--unit", p)]
-            run_args = ("run", "--recipe", str(recipe), "--gimbal", sim.gimbal_url, *units, "--speed", "10",
+            run_args = ("run", "--recipe", str(recipe), "--gimbal", proxy.url, *units, "--speed", "10",
                         "--json", "--data-dir", str(tmp_path))
             run = asyncio.create_task(station(*run_args))
             await _wait_for_turn(m, run)
             for axis in ("outer", "inner"):
                 m.command(axis, "estop")  # mbpoll -r 11 -1 ... 4, from outside the station
+            both = time.monotonic()
             halted = m.read_all()
             reads = 0
             while not run.done():  # every look while the station stops and cleans up
@@ -79,6 +81,11 @@ async def test_an_outside_estop_stays_latched_until_a_technician_clears_it(tmp_p
                 assert "outer axis: E-STOP latched, alarm 5 (ESTOP)" in u["failure_message"], u
             after_run = m.read_all()
             assert all(_latched(r) for r in after_run.values()), after_run
+            # once both drives were latched the station wrote them nothing but, at most, the STOP its move
+            # watcher sends a partner it had just read unlatched; no START, HOME, ENABLE or ALARM RESET
+            late = [(round(w[0] - both, 3), *w[1:]) for w in proxy.writes if w[0] > both]
+            assert all(w[2:] == (6, 10, [2]) and w[0] < 0.5 for w in late), (late, halted, after_run)
+            n_writes = len(proxy.writes)
 
             # a second run on the latched gimbal is refused before anything is written to it
             rc, out, err = await station(*run_args)
@@ -86,27 +93,30 @@ async def test_an_outside_estop_stays_latched_until_a_technician_clears_it(tmp_p
             assert "latched" in err and "outer axis: E-STOP latched, alarm 5 (ESTOP)" in err, err
             assert "inner axis" in err and "station gimbal clear" in err, err
             assert m.read_all() == after_run  # same registers: nothing moved, nothing reset
+            assert len(proxy.writes) == n_writes  # not a single write
             with _store(tmp_path) as store, store.engine.connect() as conn:
                 assert conn.execute(sa.select(sa.func.count()).select_from(runs)).scalar_one() == 2
 
-            rc, out, _ = await station("gimbal", "status", "--gimbal", sim.gimbal_url)
+            rc, out, _ = await station("gimbal", "status", "--gimbal", proxy.url)
             assert rc == 1 and "E-STOP latched, alarm 5 (ESTOP)" in out
             # clearing wants a person's yes: without a terminal and without --yes, nothing is written
-            rc, _, err = await station("gimbal", "clear", "--gimbal", sim.gimbal_url, "--data-dir", str(tmp_path))
+            rc, _, err = await station("gimbal", "clear", "--gimbal", proxy.url, "--data-dir", str(tmp_path))
             assert rc == 2 and "not confirmed" in err and "Traceback" not in err
-            assert m.read_all() == after_run
+            assert m.read_all() == after_run and len(proxy.writes) == n_writes
 
-            rc, out, err = await station("gimbal", "clear", "--gimbal", sim.gimbal_url, "--yes", "--json",
+            rc, out, err = await station("gimbal", "clear", "--gimbal", proxy.url, "--yes", "--json",
                                          "--operator", "tech-tom", "--reason", "cable snag freed",
                                          "--data-dir", str(tmp_path))
             assert rc == 0, err
             cleared = json.loads(out)
             assert cleared["cleared"] and [a["alarm_code"] for a in cleared["before"]] == [ESTOP, ESTOP]
+            # ALARM RESET to each latched drive, and nothing else (no ENABLE: the next run enables)
+            assert [(w[1], *w[2:]) for w in proxy.writes[n_writes:]] == [(1, 6, 10, [16]), (2, 6, 10, [16])]
             for r in m.read_all().values():
                 assert r.alarm == 0 and r.bit("READY") and not r.bit("ESTOP") and not r.bit("ENABLED"), r
             with _store(tmp_path) as store, store.engine.connect() as conn:
                 ev = conn.execute(sa.select(audit_events).where(audit_events.c.action == "gimbal.clear")).all()
-            assert len(ev) == 1 and ev[0].actor == "tech-tom" and ev[0].target_id == sim.gimbal_url
+            assert len(ev) == 1 and ev[0].actor == "tech-tom" and ev[0].target_id == proxy.url
             assert json.loads(ev[0].after)["cleared"] is True and "cable snag" in ev[0].after
             assert json.loads(ev[0].before)["axes"][0]["alarm_code"] == ESTOP
 
@@ -118,6 +128,7 @@ async def test_an_outside_estop_stays_latched_until_a_technician_clears_it(tmp_p
             assert not any(r.alarm for r in m.read_all().values())
         finally:
             m.close()
+            await proxy.close()
 
 
 async def test_a_drive_alarm_keeps_its_code_and_refuses_the_next_plate(tmp_path):
