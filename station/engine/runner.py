@@ -78,7 +78,6 @@ class Engine:
         self.motion_ended = 0.0  # run time the last move or turn came to rest (verification waits on it)
         self.monitors_stopped = False
         self._estop_task: asyncio.Future | None = None  # the operator's ESTOP write, while it is in flight
-        self.gimbal_latches: list[dict] = []  # what the drives held when the run ended (cleanup reads them)
 
     # ---- control, from the operator, the API or a monitor ------------------------------------------
     def now(self) -> float:
@@ -259,10 +258,10 @@ class Engine:
             self._gimbal_interrupt("fault", f"GIMBAL_{exc.name}", f"gimbal {exc.axis} axis: alarm {exc.code} "
                                    f"({exc.name}) during a move to ({outer:g}, {inner:g})")
         except MoveTimeout as exc:
-            raise RunInterrupted("fault", "GIMBAL_MOVE_TIMEOUT", f"the gimbal did not reach ({outer:g}, "
-                                 f"{inner:g}): {exc}") from exc
+            self._gimbal_interrupt("fault", "GIMBAL_MOVE_TIMEOUT", f"the gimbal did not reach ({outer:g}, "
+                                   f"{inner:g}): {exc}")
         except GimbalError as exc:
-            raise RunInterrupted("fault", "GIMBAL_LINK", f"the gimbal stopped answering: {exc}") from exc
+            self._gimbal_interrupt("fault", "GIMBAL_LINK", f"the gimbal stopped answering: {exc}")
 
     async def _cleanup(self, tasks: list[asyncio.Task]) -> None:
         # a flag as well as cancel(): a library deep in a monitor's await may swallow one cancellation
@@ -306,8 +305,6 @@ class Engine:
         if not status.latched:
             return
         note = "; the gimbal stays latched: " + "; ".join(latch_text(a) for a in status.latched)
-        self.gimbal_latches = [{"axis": a.axis, "estop": a.estop, "alarm_code": a.alarm_code,
-                                "alarm_name": a.alarm_name} for a in status.latched]
         for slot in self.slots:
             if reason is not None and slot.failure_code == reason.code and slot.failure_message:
                 slot.failure_message += note
