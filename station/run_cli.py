@@ -8,12 +8,14 @@ import json
 import signal
 import sys
 import time
+import uuid
 
 from station import __version__
 from station.engine.runner import StationInfo
 from station.progress import progress_observer
 from station.results import Outcome
-from station.runs import BayEndpoints, PlateResult, run_plate
+from station.runs import BayEndpoints, PlateResult, hurry, run_plate
+from station.service.journal import Journal, JournalBusy, recover
 
 
 async def run_command(args, plan) -> int:
@@ -29,28 +31,46 @@ async def run_command(args, plan) -> int:
         # local first, always; the central store gets it when it can (store-and-forward)
         writer = (ForwardingStore(db_url(args), args.central, policy=policy) if args.central
                   else RecordStore(db_url(args), policy=policy))
-        refused = _refused_serials(writer, list(args.serial), plan.recipe_name)
-        if refused:
-            writer.close()
-            for line in refused:
-                print(f"station: {line}", file=sys.stderr)
-            return EXIT_USAGE
-    sim = None
+    journal = Journal(data_dir(args) / "inflight")
     try:
-        if args.sim is not None:
+        # before anything else: a plate the last process did not finish gets its records, its units a reboot
+        for line in await recover(journal, writer, data_dir(args) / "runs"):
+            print(f"station: {line}", file=sys.stderr)
+        refused = _refused_serials(writer, list(args.serial), plan.recipe_name) if writer is not None else []
+    except Exception as exc:
+        refused = [f"could not record the interrupted plate in {journal.dir}: {exc}"]
+    if refused:
+        if writer is not None:
+            writer.close()
+        for line in refused:
+            print(f"station: {line}", file=sys.stderr)
+        return EXIT_USAGE
+    sim = None
+    ctl = _Control(journal, args.bay)
+    try:
+        with ctl.signals():
+            if args.sim is not None:
+                try:
+                    sim, endpoints = await _start_sim(args)
+                except ValueError as exc:
+                    print(f"station: {exc}", file=sys.stderr)
+                    return EXIT_USAGE
+            else:
+                endpoints = BayEndpoints(args.gimbal, list(args.unit), list(args.serial))
+            if ctl.signals_seen:
+                print("station: interrupted before anything moved", file=sys.stderr)
+                return 130
+            info = StationInfo(args.station_name, args.bay, args.operator,
+                               args.fixture_id or ("sim-bay" if sim else args.gimbal), __version__)
             try:
-                sim, endpoints = await _start_sim(args)
-            except ValueError as exc:
+                journal.begin(args.bay, _journal_entry(plan, info, endpoints, sim is not None, writer is not None))
+            except JournalBusy as exc:
                 print(f"station: {exc}", file=sys.stderr)
                 return EXIT_USAGE
-        else:
-            endpoints = BayEndpoints(args.gimbal, list(args.unit), list(args.serial))
-        info = StationInfo(args.station_name, args.bay, args.operator,
-                           args.fixture_id or ("sim-bay" if sim else args.gimbal), __version__)
-        observers = [] if args.json else [progress_observer(plan, sys.stderr)]
-        wall0 = time.monotonic()
-        result = await _run_with_signals(plan, endpoints, info, data_dir(args), writer, args.speed, observers)
-        wall = time.monotonic() - wall0
+            observers = [ctl.observer] + ([] if args.json else [progress_observer(plan, sys.stderr)])
+            wall0 = time.monotonic()
+            result = await ctl.run(plan, endpoints, info, data_dir(args), writer, args.speed, observers)
+            wall = time.monotonic() - wall0
     finally:
         if sim is not None:
             await sim.stop()
@@ -98,29 +118,90 @@ async def _start_sim(args):
                              [u["port"] for u in ep["units"]], [u["serial"] for u in ep["units"]])
 
 
-async def _run_with_signals(plan, endpoints, info, data_dir, writer, speed, observers) -> PlateResult:
-    loop = asyncio.get_running_loop()
-    holder: dict = {}
-    task = asyncio.current_task()
+def _journal_entry(plan, info: StationInfo, endpoints: BayEndpoints, sim: bool, record: bool) -> dict:
+    serials = [endpoints.serials[i] if i < len(endpoints.serials) else None for i in range(len(endpoints.unit_ports))]
+    return {"plate_id": str(uuid.uuid4()), "station": info.station, "bay": info.bay, "serials": serials,
+            "ports": list(endpoints.unit_ports), "sim": sim, "record": record, "operator": info.operator,
+            "recipe_name": plan.recipe_name, "recipe_version": plan.recipe_version,
+            "recipe_sha256": plan.recipe_sha256, "software_version": __version__, "fixture_id": info.fixture_id,
+            "started": time.time(), "command": "station run"}
 
-    def on_sigint() -> None:
-        engine = holder.get("engine")
-        if engine is None or holder.get("aborting"):
-            task.cancel()  # a second Ctrl-C: stop waiting for a clean end (cleanup still runs)
-            return
-        holder["aborting"] = True
-        print("\nstation: aborting (cleaning up; Ctrl-C again to hurry)", file=sys.stderr)
-        engine.abort("interrupted by Ctrl-C")
 
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, on_sigint)
-    try:
-        return await run_plate(plan, endpoints, info, data_dir, writer, time_scale=speed, observers=observers,
-                               on_engine=lambda e: holder.update(engine=e))
-    finally:
+class _Control:
+    """Ctrl-C and SIGTERM, and the journal, around one `station run`. The first signal aborts the run (the
+    engine parks the gimbal and restores the units); the second makes it hurry (no parking: the gimbal stops
+    where it is; the units are still restored and recorded); later ones only say what it is waiting for."""
+
+    def __init__(self, journal: Journal, bay: str) -> None:
+        self.journal, self.bay = journal, bay
+        self.engine = None
+        self.started = False  # the engine has begun: from here on a failure leaves the journal for next time
+        self.signals_seen = 0
+        self._hurry: asyncio.Task | None = None
+
+    @contextlib.contextmanager
+    def signals(self):
+        loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, self.on_signal)
+        try:
+            yield
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(Exception):
+                    loop.remove_signal_handler(sig)
+
+    def on_signal(self) -> None:
+        self.signals_seen += 1
+        if self.signals_seen == 1:
+            print("\nstation: aborting (cleaning up; Ctrl-C again to hurry)", file=sys.stderr)
+            if self.engine is not None:
+                self.engine.abort("interrupted by Ctrl-C")
+        elif self.signals_seen == 2 and self.engine is not None:
+            print("station: hurrying: the gimbal stops where it is (not parked); the units are still restored "
+                  "and recorded", file=sys.stderr)
+            self._hurry = asyncio.ensure_future(hurry(self.engine))
+        else:
+            print("station: still restoring the units and writing the records (a few seconds); a kill now "
+                  "leaves them to the next start", file=sys.stderr)
+
+    def on_engine(self, engine) -> None:
+        self.engine = engine
+        self.journal.update(self.bay, run_uid=engine.run_uid)
+        if self.signals_seen:
+            engine.abort("interrupted by Ctrl-C")
+
+    def observer(self, bus) -> asyncio.Task:
+        return asyncio.create_task(self._follow(bus, bus.subscribe("journal")), name="journal")
+
+    async def _follow(self, bus, sub) -> None:
+        async for doc in sub:
+            self.started = True
+            if doc.kind == "event_page" and doc.descriptor == "steps" and self.engine is not None:
+                # every unit has identified: the journal names each, so a killed run records each
+                self.journal.update(self.bay, serials=[s.serial or s.expected_serial for s in self.engine.slots])
+                break
+        bus.unsubscribe(sub)  # the samples that follow are not the journal's business
+
+    async def run(self, plan, endpoints, info, data_dir, writer, speed, observers) -> PlateResult:
+        try:
+            result = await run_plate(plan, endpoints, info, data_dir, writer, time_scale=speed,
+                                     observers=observers, on_engine=self.on_engine)
+        except BaseException:
+            if not self.started:
+                self.journal.end(self.bay)  # nothing moved and no unit was touched: no attempt to record
+            raise
+        if self._hurry is not None:
             with contextlib.suppress(Exception):
-                loop.remove_signal_handler(sig)
+                await self._hurry
+        unrestored = [s for s in result.report.slots if any(n.startswith("cleanup failed") for n in s.notes)]
+        if unrestored:  # recorded, but their RAM may still differ from NVM: the next start reboots them
+            self.journal.update(self.bay, recorded=True, ports=[s.port for s in unrestored],
+                                serials=[s.serial or s.expected_serial for s in unrestored])
+            self.journal.release(self.bay)
+        else:
+            self.journal.end(self.bay)
+        return result
 
 
 def summarize(result: PlateResult, wall_s: float) -> dict:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from station import __version__
 from station.devices.gimbal import GimbalDriver
+from station.devices.gimbal_profile import MoveInterrupted
 from station.devices.unit import UnitDriver
 from station.engine.documents import DocumentBus
 from station.engine.plan import Plan
@@ -40,6 +41,33 @@ class PlateResult:
     stored: list = field(default_factory=list)  # the records store's acknowledgements
 
 
+class RunGimbal(GimbalDriver):
+    """The run's gimbal driver: once hurried (a second Ctrl-C) it starts no new move, so the engine's cleanup
+    skips parking and goes straight on to restoring the units."""
+
+    hurried = False
+
+    async def move_axes(self, targets, **kw):
+        if self.hurried:
+            raise MoveInterrupted("not parked: the operator asked to hurry (the gimbal stays where it stopped)")
+        return await super().move_axes(targets, **kw)
+
+
+async def hurry(engine: Engine) -> None:
+    """End a run that is already aborting as fast as is safe: the gimbal stops where it is and is not parked;
+    the units are still rebooted to their stored calibration and every unit still gets its record."""
+    gimbal = engine.gimbal
+    if isinstance(gimbal, RunGimbal):
+        gimbal.hurried = True
+    reason = engine.interrupter.reason
+    if reason is not None and reason.kind == "estop":
+        return  # an e-stopped fixture gets no command at all
+    try:
+        await gimbal.stop()  # ends the park move if it has begun (its wait then raises MoveInterrupted)
+    except Exception as exc:
+        log.warning("hurry: could not stop the gimbal: %s", exc)
+
+
 def _utc(ts: float) -> dt.datetime:
     return dt.datetime.fromtimestamp(ts, dt.UTC)
 
@@ -53,7 +81,7 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
     runs_dir = data_dir / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    gimbal = GimbalDriver(bay.gimbal_url, time_scale=time_scale)
+    gimbal = RunGimbal(bay.gimbal_url, time_scale=time_scale)
     slots = [UnitSlot(i, port, UnitDriver(port, time_scale=time_scale),
                       expected_serial=(bay.serials[i] if i < len(bay.serials) else None) or None)
              for i, port in enumerate(bay.unit_ports)]

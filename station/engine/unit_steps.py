@@ -4,9 +4,13 @@ save and read-back, and the per-unit part of cleanup. One unit's failure never s
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import ctypes
 import logging
 import multiprocessing
+import os
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -31,6 +35,7 @@ CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for
 # not open before the filter has caught up: 1.5 s (5.6 τ) leaves 0.4 % of the step at the window's start, i.e.
 # below 0.002° in its 2 s mean, where a window opened at once would carry about 12 % of it.
 FILTER_SETTLE_S = 1.5
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class UnitSteps:
@@ -296,8 +301,11 @@ def shared_analysis_pool() -> ProcessPoolExecutor:
     global _shared_pool
     with _shared_lock:
         if _shared_pool is None:
+            # the worker is spawned by this thread (at the first submit): a death signal tied to a thread that
+            # may end before the process would kill a live station's worker, so only the main thread's asks
+            on_main = threading.current_thread() is threading.main_thread()
             _shared_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                               initializer=_ignore_sigint)
+                                               initializer=_worker_init, initargs=(os.getpid(), on_main))
             _shared_pool.submit(_warm_up)
         return _shared_pool
 
@@ -319,10 +327,24 @@ def _discard_shared_pool(pool) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _ignore_sigint() -> None:
+def _worker_init(parent_pid: int, death_signal: bool) -> None:
     # Ctrl-C reaches the whole process group; the station decides when its worker ends (a traceback per
     # worker on the operator's terminal helps nobody)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # ...but a station that is killed (SIGKILL, a crash) ends nothing: the worker must notice on its own
+    if death_signal and sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent_pid:
+        os._exit(1)  # the station died before the death signal was armed
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="watch-parent", daemon=True).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """The fallback where there is no death signal (not Linux, or spawned by a thread that may end)."""
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    os._exit(1)
 
 
 def _warm_up() -> None:

@@ -152,7 +152,8 @@ class BayController:
                  "operator": info.operator, "recipe_name": plan.recipe_name, "recipe_version": plan.recipe_version,
                  "recipe_sha256": plan.recipe_sha256, "software_version": __version__,
                  "fixture_id": self.fixture_id, "started": time.time(), "batch_id": self.batch_id,
-                 "command_id": self.command_id}
+                 "command_id": self.command_id, "sim": self.sim is not None,
+                 "ports": list(self.endpoints.unit_ports) if self.endpoints is not None else []}
         result = None
         try:
             ctx.journal.begin(self.name, entry)  # before anything moves

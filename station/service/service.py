@@ -17,7 +17,7 @@ from station.recipes.predict import predict
 from station.runs import BayEndpoints
 from station.service.bay import BayBusy, BayController, ServiceContext
 from station.service.config import StationConfig
-from station.service.journal import Journal, interrupted_records
+from station.service.journal import Journal, interrupted_records, restore_units
 from station.service.link import HttpLink, LinkError
 from station.service.queue import LocalQueue
 
@@ -55,6 +55,9 @@ class StationService:
         data_dir.mkdir(parents=True, exist_ok=True)
         ctx = ServiceContext(self.name, plan, predict(plan), self.writer, data_dir, st.speed,
                              Journal(data_dir / "inflight"), notify=self._changed.set)
+        for entry in ctx.journal.leftovers():  # a killed plate's units: RAM from NVM before anything else
+            for line in await restore_units(entry):
+                log.warning("bay %s: %s", entry.get("bay"), line)
         self.recover(ctx)
         for b in self.cfg.bay:
             sim, endpoints = None, None
