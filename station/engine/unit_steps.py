@@ -4,13 +4,9 @@ save and read-back, and the per-unit part of cleanup. One unit's failure never s
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import ctypes
 import logging
 import multiprocessing
 import os
-import signal
-import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -23,6 +19,7 @@ from station import mcap_recorder as layout
 from station.engine import documents as docs
 from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
+from station.engine.worker_init import worker_init
 from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
 from station.results import Outcome, first_failure, judge
 
@@ -35,7 +32,6 @@ CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for
 # not open before the filter has caught up: 1.5 s (5.6 τ) leaves 0.4 % of the step at the window's start, i.e.
 # below 0.002° in its 2 s mean, where a window opened at once would carry about 12 % of it.
 FILTER_SETTLE_S = 1.5
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class UnitSteps:
@@ -305,7 +301,7 @@ def shared_analysis_pool() -> ProcessPoolExecutor:
             # may end before the process would kill a live station's worker, so only the main thread's asks
             on_main = threading.current_thread() is threading.main_thread()
             _shared_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                               initializer=_worker_init, initargs=(os.getpid(), on_main))
+                                               initializer=worker_init, initargs=(os.getpid(), on_main))
             _shared_pool.submit(_warm_up)
         return _shared_pool
 
@@ -325,26 +321,6 @@ def _discard_shared_pool(pool) -> None:
         if _shared_pool is pool:
             _shared_pool = None
     pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _worker_init(parent_pid: int, death_signal: bool) -> None:
-    # Ctrl-C reaches the whole process group; the station decides when its worker ends (a traceback per
-    # worker on the operator's terminal helps nobody)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # ...but a station that is killed (SIGKILL, a crash) ends nothing: the worker must notice on its own
-    if death_signal and sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-    if os.getppid() != parent_pid:
-        os._exit(1)  # the station died before the death signal was armed
-    threading.Thread(target=_watch_parent, args=(parent_pid,), name="watch-parent", daemon=True).start()
-
-
-def _watch_parent(parent_pid: int) -> None:
-    """The fallback where there is no death signal (not Linux, or spawned by a thread that may end)."""
-    while os.getppid() == parent_pid:
-        time.sleep(0.5)
-    os._exit(1)
 
 
 def _warm_up() -> None:

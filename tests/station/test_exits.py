@@ -1,0 +1,219 @@
+"""No exit loses the attempt: `station run` killed with SIGKILL, or stopped with two Ctrl-Cs, against a separate
+`station-sim` process (so its units outlive the station), with the units' state read from the units."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import sqlalchemy as sa
+
+from db.schema import runs
+from db.store import RecordStore
+from station.devices.unit import UnitDriver, UnitError
+from station.protocol.messages import StatusFlag
+from station.service.journal import Journal, JournalBusy
+from tests.station.plate import STANDARD
+
+pytestmark = pytest.mark.timeout(240)
+BIN = Path(sys.executable).parent
+SPEED = "10"
+
+
+class Sim:
+    """`station-sim` with 2 units, in its own process group; its endpoints from its one JSON line."""
+
+    def __init__(self) -> None:
+        self.p = subprocess.Popen([str(BIN / "station-sim"), "--units", "2", "--speed", SPEED, "--modbus-port", "0"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            ready, _, _ = select.select([self.p.stdout], [], [], 60)
+            assert ready, "station-sim printed no endpoints in 60 s"
+            ep = json.loads(self.p.stdout.readline())
+        except BaseException:
+            self.stop()
+            raise
+        self.gimbal = f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}"
+        self.ports = [u["port"] for u in ep["units"]]
+        self.serials = [u["serial"] for u in ep["units"]]
+
+    def args(self) -> list[str]:
+        return ["--gimbal", self.gimbal, *[a for port in self.ports for a in ("--unit", port)]]
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            os.killpg(self.p.pid, signal.SIGKILL)
+        self.p.wait(10)
+        self.p.stdout.close()
+
+
+@pytest.fixture
+def sim():
+    s = Sim()
+    yield s
+    s.stop()
+
+
+def station_run(data: Path, *args: str) -> subprocess.Popen:
+    err = open(data.parent / f"{data.name}.stderr", "wb")  # noqa: SIM115 - the child's stderr, read after
+    out = open(data.parent / f"{data.name}.stdout", "wb")  # noqa: SIM115
+    p = subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--speed", SPEED,
+                          "--data-dir", str(data), *args], stdout=out, stderr=err, start_new_session=True)
+    err.close()
+    out.close()
+    return p
+
+
+def group(pgid: int) -> list[tuple[int, str]]:
+    """The live (not zombie) processes of a process group, as (pid, command line)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": state ppid pgrp ...
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                out.append((int(d.name), (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()))
+        except (OSError, ValueError):
+            continue  # it ended while we looked
+    return out
+
+
+def wait_for(cond, timeout: float, what: str, p: subprocess.Popen | None = None):
+    deadline = time.monotonic() + timeout
+    while not (got := cond()):
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        assert p is None or p.poll() is None, f"station ended (rc {p.returncode}) before {what}"
+        time.sleep(0.1)
+    return got
+
+
+def journal_entry(data: Path) -> dict | None:
+    try:
+        return json.loads((data / "inflight" / "bay-1.inflight.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def calibrating(data: Path) -> bool:
+    """The first step (a calibration) has begun: the journal names every unit it identified."""
+    e = journal_entry(data)
+    return bool(e and e.get("run_uid") and all(e.get("serials") or [None]))
+
+
+def unit_flags(port: str) -> StatusFlag:
+    async def ask() -> StatusFlag:
+        drv = UnitDriver(port, timeout_s=1.0, retries=1)
+        await drv.open()
+        try:
+            for _ in range(50):  # a unit left streaming has a backlog, with a dead process's answers in it
+                try:
+                    return StatusFlag((await drv.status()).flags)
+                except UnitError:
+                    await asyncio.sleep(0.1)
+            raise AssertionError(f"{port} never answered STATUS")
+        finally:
+            await drv.close()
+
+    return asyncio.run(ask())
+
+
+def outcomes(data: Path) -> dict[str, tuple[str, str | None]]:
+    store = RecordStore(f"sqlite:///{data / 'records.sqlite'}")
+    try:
+        with store.engine.connect() as conn:
+            rows = conn.execute(sa.select(runs.c.serial, runs.c.outcome, runs.c.mcap_path)).all()
+    finally:
+        store.close()
+    return {r.serial: (r.outcome, r.mcap_path) for r in rows}
+
+
+def kill_group(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait(10)
+    for pid, _ in group(p.pid):  # never leave a worker behind, whatever failed
+        os.kill(pid, signal.SIGKILL)
+
+
+def test_a_killed_run_is_recorded_and_its_units_rebooted_at_the_next_start(sim, tmp_path):
+    data = tmp_path / "data"
+    p = station_run(data, *sim.args())
+    try:
+        wait_for(lambda: calibrating(data), 90, "the first calibration step", p)
+        run_uid = journal_entry(data)["run_uid"]
+        workers = wait_for(lambda: [c for c in group(p.pid) if "spawn_main" in c[1]], 60, "the analysis worker", p)
+        time.sleep(2.0)  # well into the calibration: the units' RAM has changed
+        os.kill(p.pid, signal.SIGKILL)  # the station only, as the OOM killer or a power cut would
+        p.wait(10)
+        # the worker (and the multiprocessing helper) notice the station's death by themselves
+        left = wait_for(lambda: not group(p.pid) or None, 30, f"the orphans of {workers} to exit")
+        assert left
+    finally:
+        kill_group(p)
+    before = [unit_flags(port) for port in sim.ports]
+    assert any(StatusFlag.RAM_DIRTY in f for f in before), before  # else this test proves nothing
+    assert journal_entry(data) is not None and outcomes(data) == {}  # a partial recording and no record
+
+    # the next start: a serial it refuses ends it right after its recovery, so what the units show is recovery's
+    again = station_run(data, *sim.args(), "--serial", "bad serial!")
+    try:
+        assert again.wait(90) == 2
+    finally:
+        kill_group(again)
+    err = (tmp_path / "data.stderr").read_text()
+    assert "Traceback" not in err, err
+    assert err.count("rebooted to its stored calibration") == 2 and "2 unit(s) recorded INTERRUPTED" in err, err
+    got = outcomes(data)
+    assert {s: o for s, (o, _) in got.items()} == {s: "INTERRUPTED" for s in sim.serials}
+    mcaps = {m for _, m in got.values()}
+    assert len(mcaps) == 1 and run_uid[:8] in mcaps.pop()
+    assert journal_entry(data) is None
+    after = [unit_flags(port) for port in sim.ports]
+    assert not any(f & (StatusFlag.RAM_DIRTY | StatusFlag.STREAMING) for f in after), after
+
+
+def test_a_second_ctrl_c_hurries_but_records_every_unit_without_a_traceback(sim, tmp_path):
+    data = tmp_path / "data"
+    p = station_run(data, *sim.args(), "--json")
+    try:
+        wait_for(lambda: calibrating(data), 90, "the first calibration step", p)
+        time.sleep(1.0)
+        os.killpg(p.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group, the worker too
+        time.sleep(0.3)
+        os.killpg(p.pid, signal.SIGINT)
+        rc = p.wait(60)
+        wait_for(lambda: not group(p.pid) or None, 30, "the station's children to exit")
+    finally:
+        kill_group(p)
+    err = (tmp_path / "data.stderr").read_text()
+    assert rc == 1, err
+    assert "Traceback" not in err and "hurrying" in err, err
+    res = json.loads((tmp_path / "data.stdout").read_text())
+    assert [u["outcome"] for u in res["units"]] == ["ABORTED", "ABORTED"], res["units"]
+    assert {s: o for s, (o, _) in outcomes(data).items()} == {s: "ABORTED" for s in sim.serials}
+    assert journal_entry(data) is None  # recorded and restored: nothing left for the next start
+    after = [unit_flags(port) for port in sim.ports]
+    assert not any(f & (StatusFlag.RAM_DIRTY | StatusFlag.STREAMING) for f in after), after
+
+
+def test_a_live_runs_journal_is_left_alone_and_a_dead_ones_is_taken(tmp_path):
+    live, other = Journal(tmp_path), Journal(tmp_path)  # two open lock files conflict as two processes do
+    live.begin("bay-1", {"bay": "bay-1", "serials": ["NTA1"]})
+    assert other.leftovers() == []
+    with pytest.raises(JournalBusy, match=f"pid {os.getpid()}"):
+        other.begin("bay-1", {"bay": "bay-1", "serials": ["NTA2"]})
+    live.release("bay-1")  # what the kernel does for a killed process
+    (entry,) = other.leftovers()
+    assert entry["serials"] == ["NTA1"] and entry["pid"] == os.getpid()
+    other.end("bay-1")
+    assert Journal(tmp_path).leftovers() == []
