@@ -4,9 +4,10 @@ are stored. A station killed mid-cycle leaves the file behind; at the next start
 which the MCAP stream reader can still read), so every attempt has a record and the units can be tested again,
 and the units still on their ports are rebooted so their RAM holds their stored calibration again.
 
-While a plate runs its process holds an flock on the bay's lock file: the kernel drops it when the process
+While a plate runs its process holds a POSIX lock on the bay's lock file: the kernel drops it when the process
 dies however it dies, so a journal whose lock can be taken is a dead run's, and one still locked is a live
-run's (another `station run` on the same data directory) and is left alone."""
+run's (another `station run` on the same data directory) and is left alone. POSIX locks belong to the process,
+not to the open file, so a second Journal in the same process (a service restarted in a test) takes over."""
 
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ class Journal:
     def __init__(self, directory: Path) -> None:
         self.dir = directory
         self.dir.mkdir(parents=True, exist_ok=True)
-        self._locks: dict[str, int] = {}  # bay -> the fd holding its flock
+        self._locks: dict[str, int] = {}  # bay -> the fd holding its lock
 
     def _path(self, bay: str) -> Path:
         return self.dir / f"{bay}.inflight.json"
@@ -55,7 +56,7 @@ class Journal:
         """Let go of the bay's lock and keep its entry (for the next start)."""
         fd = self._locks.pop(bay, None)
         if fd is not None:
-            os.close(fd)  # closing drops the flock; the lock file stays (unlinking it would race a locker)
+            os.close(fd)  # closing drops the lock; the lock file stays (unlinking it would race a locker)
 
     def leftovers(self) -> list[dict]:
         """The entries of plates that no live process is running; their locks are held until `end`/`release`."""
@@ -77,8 +78,8 @@ class Journal:
             return True
         fd = os.open(self.dir / f"{bay}.lock", os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # EAGAIN or EACCES: another process holds it
             os.close(fd)
             return False
         os.ftruncate(fd, 0)

@@ -21,6 +21,7 @@ from db.store import RecordStore
 from station.devices.unit import UnitDriver, UnitError
 from station.protocol.messages import StatusFlag
 from station.service.journal import Journal, JournalBusy
+from tests.service.helpers import station_toml
 from tests.station.plate import STANDARD
 
 pytestmark = pytest.mark.timeout(240)
@@ -145,8 +146,9 @@ def kill_group(p: subprocess.Popen) -> None:
         os.kill(pid, signal.SIGKILL)
 
 
-def test_a_killed_run_is_recorded_and_its_units_rebooted_at_the_next_start(sim, tmp_path):
-    data = tmp_path / "data"
+def kill_mid_calibration(sim: Sim, data: Path) -> str:
+    """`station run` SIGKILLed during its first calibration; asserts its children exit by themselves and
+    that it left changed RAM, a journal and no record. Its run's uid."""
     p = station_run(data, *sim.args())
     try:
         wait_for(lambda: calibrating(data), 90, "the first calibration step", p)
@@ -156,14 +158,18 @@ def test_a_killed_run_is_recorded_and_its_units_rebooted_at_the_next_start(sim, 
         os.kill(p.pid, signal.SIGKILL)  # the station only, as the OOM killer or a power cut would
         p.wait(10)
         # the worker (and the multiprocessing helper) notice the station's death by themselves
-        left = wait_for(lambda: not group(p.pid) or None, 30, f"the orphans of {workers} to exit")
-        assert left
+        wait_for(lambda: not group(p.pid), 30, f"the orphans of {workers} to exit")
     finally:
         kill_group(p)
     before = [unit_flags(port) for port in sim.ports]
     assert any(StatusFlag.RAM_DIRTY in f for f in before), before  # else this test proves nothing
     assert journal_entry(data) is not None and outcomes(data) == {}  # a partial recording and no record
+    return run_uid
 
+
+def test_a_killed_run_is_recorded_and_its_units_rebooted_at_the_next_start(sim, tmp_path):
+    data = tmp_path / "data"
+    run_uid = kill_mid_calibration(sim, data)
     # the next start: a serial it refuses ends it right after its recovery, so what the units show is recovery's
     again = station_run(data, *sim.args(), "--serial", "bad serial!")
     try:
@@ -206,14 +212,57 @@ def test_a_second_ctrl_c_hurries_but_records_every_unit_without_a_traceback(sim,
     assert not any(f & (StatusFlag.RAM_DIRTY | StatusFlag.STREAMING) for f in after), after
 
 
+def test_station_serve_records_a_killed_station_run_and_reboots_its_units(sim, tmp_path):
+    data = tmp_path / "st"
+    run_uid = kill_mid_calibration(sim, data)
+    # the same data directory under the service, with a hardware bay on the simulator and no work to do
+    cfg = station_toml(tmp_path, "st", {}, extra="\n".join(
+        ["[[bay]]", 'name = "bay-9"', f'gimbal = "{sim.gimbal}"', f"units = {json.dumps(sim.ports)}"]))
+    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115 - the child's output, closed below
+    p = subprocess.Popen([str(BIN / "station"), "serve", "--config", str(cfg)], stdout=log,
+                         stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        got = wait_for(lambda: len(outcomes(data)) == 2 and outcomes(data), 90, "the INTERRUPTED records", p)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(60) == 0
+    finally:
+        kill_group(p)
+        log.close()
+    text = (tmp_path / "serve.log").read_text()
+    assert "Traceback" not in text and text.count("rebooted to its stored calibration") == 2, text
+    assert {s: o for s, (o, _) in got.items()} == {s: "INTERRUPTED" for s in sim.serials}
+    assert all(run_uid[:8] in m for _, m in got.values())
+    assert journal_entry(data) is None
+    after = [unit_flags(port) for port in sim.ports]
+    assert not any(f & (StatusFlag.RAM_DIRTY | StatusFlag.STREAMING) for f in after), after
+
+
+HOLDER = """
+import sys
+from pathlib import Path
+from station.service.journal import Journal
+Journal(Path(sys.argv[1])).begin("bay-1", {"bay": "bay-1", "serials": ["NTA1"]})
+print("begun", flush=True)
+sys.stdin.read()  # hold the plate until the test kills us
+"""
+
+
 def test_a_live_runs_journal_is_left_alone_and_a_dead_ones_is_taken(tmp_path):
-    live, other = Journal(tmp_path), Journal(tmp_path)  # two open lock files conflict as two processes do
-    live.begin("bay-1", {"bay": "bay-1", "serials": ["NTA1"]})
-    assert other.leftovers() == []
-    with pytest.raises(JournalBusy, match=f"pid {os.getpid()}"):
-        other.begin("bay-1", {"bay": "bay-1", "serials": ["NTA2"]})
-    live.release("bay-1")  # what the kernel does for a killed process
-    (entry,) = other.leftovers()
-    assert entry["serials"] == ["NTA1"] and entry["pid"] == os.getpid()
-    other.end("bay-1")
-    assert Journal(tmp_path).leftovers() == []
+    live = subprocess.Popen([sys.executable, "-c", HOLDER, str(tmp_path)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, start_new_session=True)
+    try:
+        assert live.stdout.readline() == b"begun\n"
+        other = Journal(tmp_path)
+        assert other.leftovers() == []  # another process's plate in hand
+        with pytest.raises(JournalBusy, match=f"pid {live.pid}"):
+            other.begin("bay-1", {"bay": "bay-1", "serials": ["NTA2"]})
+        os.kill(live.pid, signal.SIGKILL)
+        live.wait(10)
+        (entry,) = other.leftovers()
+        assert entry["serials"] == ["NTA1"] and entry["pid"] == live.pid
+        other.end("bay-1")
+        assert Journal(tmp_path).leftovers() == []
+    finally:
+        kill_group(live)
+        live.stdin.close()
+        live.stdout.close()
