@@ -161,7 +161,7 @@ class _Control:
             print("station: hurrying: the gimbal stops where it is (not parked); the units are still restored "
                   "and recorded", file=sys.stderr)
             self._hurry = asyncio.ensure_future(hurry(self.engine))
-        else:
+        elif self.engine is not None:
             print("station: still restoring the units and writing the records (a few seconds); a kill now "
                   "leaves them to the next start", file=sys.stderr)
 
