@@ -6,7 +6,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
-import signal
+import os
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -19,6 +19,7 @@ from station import mcap_recorder as layout
 from station.engine import documents as docs
 from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
+from station.engine.worker_init import worker_init
 from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
 from station.results import Outcome, first_failure, judge
 
@@ -296,8 +297,11 @@ def shared_analysis_pool() -> ProcessPoolExecutor:
     global _shared_pool
     with _shared_lock:
         if _shared_pool is None:
+            # the worker is spawned by this thread (at the first submit): a death signal tied to a thread that
+            # may end before the process would kill a live station's worker, so only the main thread's asks
+            on_main = threading.current_thread() is threading.main_thread()
             _shared_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                               initializer=_ignore_sigint)
+                                               initializer=worker_init, initargs=(os.getpid(), on_main))
             _shared_pool.submit(_warm_up)
         return _shared_pool
 
@@ -317,12 +321,6 @@ def _discard_shared_pool(pool) -> None:
         if _shared_pool is pool:
             _shared_pool = None
     pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _ignore_sigint() -> None:
-    # Ctrl-C reaches the whole process group; the station decides when its worker ends (a traceback per
-    # worker on the operator's terminal helps nobody)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _warm_up() -> None:
