@@ -17,6 +17,7 @@ from typing import NoReturn
 import numpy as np
 import serial
 
+from station.devices.port_lock import PortInUse, PortLock
 from station.devices.stream_buffer import StreamBuffer
 from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, Frame, FrameParser, encode_frame
 from station.protocol.messages import (
@@ -74,6 +75,17 @@ class UnitLinkLost(UnitError):
     """The port is closed or failed (e.g. unplugged)."""
 
 
+class UnitPortInUse(UnitLinkLost):
+    """Another process (a run, `station unit`) has the port open: it is never shared."""
+
+
+def _open_serial(port: str, baudrate: int) -> serial.SerialBase:
+    # a device path also takes the device's own flock, which other pyserial programs respect; a URL
+    # (socket://) has no device and relies on the PortLock alone
+    extra = {} if "://" in port else {"exclusive": True}
+    return serial.serial_for_url(port, baudrate=baudrate, timeout=0, write_timeout=1.0, **extra)
+
+
 def _name(enum, value: int) -> str:
     try:
         return enum(value).name
@@ -101,6 +113,7 @@ class UnitDriver:
         self.boots = 0
         self.cal_results: deque[CalResultEvent] = deque(maxlen=64)  # every CAL_RESULT seen, newest last
         self._ser: serial.SerialBase | None = None
+        self._port_lock = PortLock(port)
         self._reader: asyncio.Task | None = None
         self._parser = FrameParser()
         self._retired = [0, 0, 0]  # frames, crc errors, dropped bytes of parsers replaced after a stall
@@ -121,9 +134,18 @@ class UnitDriver:
             return self
         await self.close()  # a failed port: start afresh
         try:
-            self._ser = await asyncio.to_thread(serial.serial_for_url, self.port, baudrate=self.baudrate,
-                                                timeout=0, write_timeout=1.0)
+            self._port_lock.acquire()
+        except PortInUse as exc:
+            raise UnitPortInUse(str(exc)) from None
+        except OSError as exc:
+            raise UnitLinkLost(f"cannot lock {self.port}: {exc}") from exc
+        try:
+            self._ser = await asyncio.to_thread(_open_serial, self.port, self.baudrate)
         except (serial.SerialException, OSError, ValueError) as exc:
+            self._port_lock.release()
+            if isinstance(exc, serial.SerialException) and "exclusively lock" in str(exc):
+                raise UnitPortInUse(f"port {self.port} is in use by another program (it holds the device's "
+                                    "lock)") from None
             raise UnitLinkLost(f"cannot open {self.port}: {exc}") from exc
         self._failed = False
         self._parser, self._tail = FrameParser(), bytearray()
@@ -142,6 +164,7 @@ class UnitDriver:
         if ser is not None:
             with contextlib.suppress(Exception):
                 ser.close()
+        self._port_lock.release()
         self._fail_pending(UnitLinkLost("port closed"))
         self.streaming, self._link_ok, self.link_reason = False, False, "closed"
 

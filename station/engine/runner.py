@@ -139,6 +139,7 @@ class Engine:
         tasks: list[asyncio.Task] = []
         self.units.start_analysis_worker()
         try:
+            await self.interrupter.guard(self.units.preflight())  # before any motion or change to a unit
             await self.interrupter.guard(self.units.prepare())
             tasks = [asyncio.create_task(stream_pump(self), name="stream-pump"),
                      asyncio.create_task(gimbal_monitor(self), name="gimbal-monitor")]

@@ -16,7 +16,9 @@ import numpy as np
 
 from station import analysis
 from station import mcap_recorder as layout
+from station.devices.unit import UnitError, UnitPortInUse, UnitTimeout
 from station.engine import documents as docs
+from station.engine.control import RunInterrupted
 from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
 from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
@@ -37,6 +39,8 @@ class UnitSteps:
     def __init__(self, engine) -> None:
         self.e = engine
         self._pool: ProcessPoolExecutor | None = None
+        self._described: set[str] = set()  # slots whose topics are declared (a page needs its descriptor)
+        self._reported: set[str] = set()  # slots whose result is recorded
 
     def start_analysis_worker(self) -> None:
         self._pool = shared_analysis_pool()
@@ -62,25 +66,88 @@ class UnitSteps:
                 slot.fail(Outcome.ERROR, code, f"slot {slot.slot + 1}: {res}")
                 log.warning("unit %s: %s", slot.name, res)
 
-    # ---- prepare -------------------------------------------------------------------------------------
+    # ---- preflight and prepare ---------------------------------------------------------------------
+    async def preflight(self) -> None:
+        """Before anything moves and before any unit is changed: every port opens (exclusively), every unit
+        identifies and is the unit that was scanned, the gimbal answers and has no alarm latched. Read-only
+        on the units and the gimbal. A slot that fails is ERROR with its reason and its port is closed again;
+        the plate goes on without it, unless the recipe says `on_preflight_failure = "refuse"`, and ends at
+        once when no slot is left. Raises RunInterrupted (kind fault: cleanup sends no motion)."""
+        slots = self.active
+        gimbal, *units = await asyncio.gather(self._preflight_gimbal(), *(self._preflight_one(s) for s in slots),
+                                              return_exceptions=True)
+        for slot, res in zip(slots, units, strict=True):
+            if isinstance(res, asyncio.CancelledError):
+                raise res
+            if isinstance(res, Exception):  # none expected: still, the slot's, not the plate's
+                await self._refuse(slot, "UNIT_ERROR", f"{type(res).__name__}: {res}")
+        if gimbal is not None:
+            self._end_plate(gimbal)
+        failed = [s for s in self.e.slots if s.outcome is not None]
+        if failed and self.e.plan.settings.get("on_preflight_failure", "continue") == "refuse":
+            why = "; ".join(f"slot {s.slot + 1} {s.failure_code}" for s in failed)
+            self._end_plate(RunInterrupted("fault", "PREFLIGHT_REFUSED", f"the recipe refuses a plate with a slot that "
+                                 f"failed preflight ({why}); nothing moved"))
+        if not self.active:
+            self._end_plate(RunInterrupted("fault", "NO_UNITS", "no unit passed preflight; nothing moved"))
+
+    def _end_plate(self, why: RunInterrupted) -> None:
+        # through the engine's fault path, so cleanup knows the run faulted and sends the gimbal no motion
+        self.e.fault(why.code, why.message)
+        self.e.interrupter.check()
+
+    async def _preflight_gimbal(self) -> RunInterrupted | None:
+        try:
+            status = await self.e.gimbal.read()
+        except Exception as exc:  # GimbalError, a closed link: either way it does not answer
+            return RunInterrupted("fault", "GIMBAL_LINK", f"the gimbal does not answer: {exc}")
+        for ax in status.axes.values():
+            if ax.faulted:
+                code = "GIMBAL_ESTOP" if ax.estop or ax.alarm_name == "ESTOP" else "GIMBAL_ALARM"
+                return RunInterrupted("fault", code, f"the gimbal's {ax.axis} axis reports alarm {ax.alarm_code} "
+                                      f"({ax.alarm_name}) before the run: it must be cleared deliberately at "
+                                      "the fixture before a plate can start")
+        return None
+
+    async def _preflight_one(self, slot: UnitSlot) -> None:
+        drv = slot.driver
+        drv.on_frame = lambda direction, ftype, seq, payload: self.emit_io(slot, direction, ftype, seq, payload)
+        try:
+            await drv.open()
+        except UnitPortInUse as exc:
+            return await self._refuse(slot, "PORT_IN_USE", str(exc))
+        except UnitError as exc:
+            return await self._refuse(slot, "PORT_UNAVAILABLE", str(exc))
+        slot.opened = True
+        try:
+            ident = await drv.identify()
+        except UnitTimeout as exc:
+            return await self._refuse(slot, "NO_RESPONSE", f"the unit on {slot.port} does not answer: {exc}")
+        except UnitError as exc:
+            return await self._refuse(slot, "UNIT_ERROR", f"the unit on {slot.port} cannot identify: {exc}")
+        slot.serial, slot.firmware = ident.serial, ident.firmware
+        if slot.expected_serial and ident.serial != slot.expected_serial:
+            return await self._refuse(slot, "SERIAL_MISMATCH", f"it was scanned as {slot.expected_serial} but "
+                                      f"the unit on {slot.port} identifies as {ident.serial}")
+        self._describe(slot)
+
+    async def _refuse(self, slot: UnitSlot, code: str, message: str) -> None:
+        slot.fail(Outcome.ERROR, code, f"slot {slot.slot + 1}: {message}")
+        log.warning("slot %d (%s) failed preflight: %s: %s", slot.slot + 1, slot.name, code, message)
+        if slot.opened:  # nothing was changed on it: close it now, so cleanup leaves it alone
+            await slot.driver.close()
+            slot.opened = False
+        self._describe(slot)
+        self._emit_result(slot)
+
     async def prepare(self) -> None:
         await self._each(self._prepare_one)
 
     async def _prepare_one(self, slot: UnitSlot) -> None:
         drv = slot.driver
-        drv.on_frame = lambda direction, ftype, seq, payload: self.emit_io(slot, direction, ftype, seq, payload)
-        await drv.open()
-        slot.opened = True
-        ident = await drv.identify()
-        slot.serial, slot.firmware = ident.serial, ident.firmware
-        if slot.expected_serial and ident.serial != slot.expected_serial:
-            slot.fail(Outcome.ERROR, "SERIAL_MISMATCH", f"slot {slot.slot + 1} was scanned as "
-                      f"{slot.expected_serial} but the unit identifies as {ident.serial}")
-            return
         slot.previous_cal = _values(await drv.get_cal(1))
         await drv.reboot()  # a fresh procedure, with the stored calibration active
         await drv.stream_start(self.e.plan.stream_rate_hz, int(STREAM_CONTENT))
-        self._describe(slot)
         self._emit(slot, "calibration", [{"which": "previous", **slot.previous_cal}])
 
     # ---- calibration ---------------------------------------------------------------------------------
@@ -223,8 +290,8 @@ class UnitSteps:
         for slot in self.active:
             slot.outcome = Outcome.PASS
         for slot in self.e.slots:
-            self._emit(slot, "result", [{"outcome": slot.outcome, "failure_code": slot.failure_code,
-                                         "failure_message": slot.failure_message}]) if slot.serial else None
+            if slot.name in self._described and slot.name not in self._reported:
+                self._emit_result(slot)
 
     # ---- cleanup -------------------------------------------------------------------------------------
     async def cleanup(self) -> None:
@@ -253,9 +320,17 @@ class UnitSteps:
 
     # ---- documents -----------------------------------------------------------------------------------
     def _describe(self, slot: UnitSlot) -> None:
+        if slot.name in self._described:
+            return
+        self._described.add(slot.name)
         for topic, keys in layout.UNIT_TOPICS.items():
             name = f"unit/{slot.name}/{topic}"
             self.e.bus.emit(docs.Descriptor(name, name, keys, source=slot.port))
+
+    def _emit_result(self, slot: UnitSlot) -> None:
+        self._reported.add(slot.name)
+        self._emit(slot, "result", [{"outcome": slot.outcome, "failure_code": slot.failure_code,
+                                     "failure_message": slot.failure_message}])
 
     def _emit(self, slot: UnitSlot, topic: str, events: list[dict]) -> None:
         if not events:

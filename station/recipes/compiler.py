@@ -56,6 +56,7 @@ def compile_recipe(path: str | Path, motion_profile: MotionProfile | None = None
             "command_timeout_s": rf.checks.command_timeout_s,
             "motion_optimise": rf.motion.optimise,
             "mirror_poses": rf.motion.mirror_poses,  # the bound (predict.least_motion) uses the same poses
+            "on_preflight_failure": rf.plate.on_preflight_failure,
         },
     )
     return plan, c.warnings + warnings

@@ -84,6 +84,12 @@ class ChecksSection(Strict):
     command_timeout_s: Annotated[float, Field(gt=0, le=120)] = 10.0  # a unit's answer to one command
 
 
+class PlateSection(Strict):
+    # a slot that fails preflight (port in use or unopenable, no answer, serial mismatch): "continue" runs the
+    # others and records it ERROR; "refuse" ends the whole plate before anything moves
+    on_preflight_failure: Literal["continue", "refuse"] = "continue"
+
+
 class LimitModel(Strict):
     low: float | None = None
     high: float | None = None
@@ -202,5 +208,6 @@ class RecipeFile(Strict):
     motion: MotionSection
     stream: StreamSection
     checks: ChecksSection = ChecksSection()
+    plate: PlateSection = PlateSection()
     limits: dict[str, LimitModel]
     steps: Annotated[list[StepModel], Field(min_length=1)]
