@@ -14,11 +14,14 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
+from sqlalchemy.engine import make_url
+
 from db.engine import default_url, redact
 from db.export import export_csv, export_json
 from db.forward import forward_status
 from db.queries import RunFilter, runs_by_serial
 from db.store import RecordStore
+from db.verify import parse_head
 
 
 def _when(text: str) -> datetime:
@@ -33,6 +36,10 @@ def add_records_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--data-dir", default=None, help="station data directory (default: $STATION_DATA_DIR or ./var)"
+    )
+    p.add_argument(
+        "--create", action="store_true",
+        help="create an empty SQLite store when there is none (otherwise a missing store is an error)",
     )
     p.set_defaults(func=run_records)
     sub = p.add_subparsers(dest="records_cmd", required=True)
@@ -64,14 +71,40 @@ def add_records_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+class CliError(Exception):
+    """A problem the user can fix, said in one line."""
+
+
 def _open(args) -> RecordStore:
     url = args.db or default_url(args.data_dir)
-    return RecordStore(url)
+    try:
+        u = make_url(url)
+    except Exception as exc:
+        raise CliError(f"not a database URL: {url!r}") from exc
+    if u.get_backend_name() == "sqlite" and u.database not in (None, "", ":memory:"):
+        path = Path(u.database)
+        # a mistyped --data-dir must not quietly become a new, empty store that "verifies" fine
+        if not path.exists() and not getattr(args, "create", False):
+            raise CliError(f"no records store at {path} (wrong --data-dir or --db? --create makes an empty one)")
+    try:
+        return RecordStore(url, create_dir=bool(getattr(args, "create", False)))
+    except Exception as exc:
+        text = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        raise CliError(f"cannot open the records store {redact(url)}: {text[0] if text else type(exc).__name__}") \
+            from exc
 
 
 def _expect(text: str | None) -> str | None:
     if text and os.path.exists(text):
-        return json.loads(Path(text).read_text())["head"]
+        try:
+            return json.loads(Path(text).read_text())["head"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CliError(f"--expect-head {text}: not a head file written by --head-out ({exc})") from exc
+    if text:
+        try:
+            parse_head(text)
+        except ValueError:
+            raise CliError(f"--expect-head {text!r}: expected SEQ:SHA256 or a file written by --head-out") from None
     return text
 
 
@@ -155,28 +188,42 @@ def _verify(store: RecordStore, args) -> int:
 
 
 def run_records(args) -> int:
-    store = _open(args)
     try:
-        cmd = args.records_cmd
-        if cmd == "show":
-            return _show(store, args)
-        if cmd == "export":
-            return _export(store, args)
-        if cmd == "verify":
-            return _verify(store, args)
-        if cmd == "heads":
-            head = store.chain_head()
-            print(f"{head.seq}:{head.row_hash}" if head else "0:" + "0" * 64)
-            return 0
-        if cmd == "status":
-            print(json.dumps(store.unit_status(args.serial).model_dump(mode="json"), indent=2))
-            return 0
-        with store.engine.connect() as conn:
-            rows = forward_status(conn)
-        print(json.dumps(rows, indent=2, default=str) if rows else "no forwarding target configured")
-        return 0
+        store = _open(args)
+    except CliError as exc:
+        print(f"station records: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _dispatch(store, args)
+    except CliError as exc:
+        print(f"station records: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"station records: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return 1
     finally:
         store.close()
+
+
+def _dispatch(store: RecordStore, args) -> int:
+    cmd = args.records_cmd
+    if cmd == "show":
+        return _show(store, args)
+    if cmd == "export":
+        return _export(store, args)
+    if cmd == "verify":
+        return _verify(store, args)
+    if cmd == "heads":
+        head = store.chain_head()
+        print(f"{head.seq}:{head.row_hash}" if head else "0:" + "0" * 64)
+        return 0
+    if cmd == "status":
+        print(json.dumps(store.unit_status(args.serial).model_dump(mode="json"), indent=2))
+        return 0
+    with store.engine.connect() as conn:
+        rows = forward_status(conn)
+    print(json.dumps(rows, indent=2, default=str) if rows else "no forwarding target configured")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -37,6 +37,9 @@ async def _unit(args) -> int:
 
 
 def unit_command(args) -> int:
+    if not args.speed > 0:
+        print(f"station: unit: --speed must be > 0, got {args.speed:g}", file=sys.stderr)
+        return 2
     try:
         return asyncio.run(_unit(args))
     except UnitError as exc:

@@ -116,11 +116,58 @@ def cmd_run(args) -> int:
     if args.gimbal and not args.unit:
         print("station: --gimbal needs at least one --unit PORT", file=sys.stderr)
         return EXIT_USAGE
+    if args.gimbal and (problem := _gimbal_problem(args.gimbal)):
+        print(f"station: --gimbal {args.gimbal}: {problem}", file=sys.stderr)
+        return EXIT_USAGE
     for w in warnings:
         print(f"station: warning: {w}", file=sys.stderr)
+    from station.devices.gimbal_profile import GimbalError
     from station.run_cli import run_command
 
-    return asyncio.run(run_command(args, plan))
+    try:
+        return asyncio.run(run_command(args, plan))
+    except GimbalError as exc:  # the gimbal did not answer at connect: nothing was started or moved
+        print(f"station: the gimbal at {args.gimbal} does not answer: {exc}", file=sys.stderr)
+        return EXIT_NOT_PASSED
+
+
+def _gimbal_problem(url: str) -> str | None:
+    """What is wrong with a --gimbal URL that can be seen without connecting, or None."""
+    from urllib.parse import urlsplit
+
+    from station.devices.gimbal import GimbalDriver
+
+    try:
+        GimbalDriver(url)  # parses the URL and nothing else
+    except ValueError as exc:
+        return str(exc)
+    u = urlsplit(url)
+    if u.scheme == "rtu" and not os.path.exists(u.netloc + u.path):
+        return f"no such serial port {u.netloc + u.path}"
+    if u.scheme == "tcp":
+        try:
+            u.port  # noqa: B018 - raises on a port that is not a number or out of range
+        except ValueError as exc:
+            return str(exc)
+    return None
+
+
+def _explain(exc: BaseException) -> str:
+    """One line for an error no command handled itself (the safety net: never a traceback)."""
+    try:
+        from pydantic import ValidationError
+        from sqlalchemy.exc import SQLAlchemyError
+    except ImportError:  # pragma: no cover - both are dependencies
+        ValidationError = SQLAlchemyError = ()  # noqa: N806
+    if isinstance(exc, ValidationError):
+        e = exc.errors()[0]
+        return f"{'.'.join(map(str, e['loc'])) or 'value'}: {e['msg']}"
+    if isinstance(exc, SQLAlchemyError):
+        text = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        return f"the records store: {text}"
+    if isinstance(exc, OSError) and exc.strerror:
+        return f"{exc.strerror}" + (f": {exc.filename}" if exc.filename else "")
+    return f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,6 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:
+        if args.verbose:
+            raise  # -v: the whole story, for a bug report
+        print(f"station: {args.command}: {_explain(exc)}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

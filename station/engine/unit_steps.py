@@ -41,6 +41,7 @@ class UnitSteps:
         self._pool: ProcessPoolExecutor | None = None
         self._described: set[str] = set()  # slots whose topics are declared (a page needs its descriptor)
         self._reported: set[str] = set()  # slots whose result is recorded
+        self._prepared: set[int] = set()  # slots past preflight, whose unit the run may have changed
 
     def start_analysis_worker(self) -> None:
         self._pool = shared_analysis_pool()
@@ -145,6 +146,7 @@ class UnitSteps:
 
     async def _prepare_one(self, slot: UnitSlot) -> None:
         drv = slot.driver
+        self._prepared.add(slot.slot)  # from here on the unit may change: cleanup puts it back
         slot.previous_cal = _values(await drv.get_cal(1))
         await drv.reboot()  # a fresh procedure, with the stored calibration active
         await drv.stream_start(self.e.plan.stream_rate_hz, int(STREAM_CONTENT))
@@ -300,6 +302,10 @@ class UnitSteps:
     async def _cleanup_one(self, slot: UnitSlot) -> None:
         drv = slot.driver
         if not slot.opened:
+            return
+        if slot.slot not in self._prepared:  # only identified (a refused plate): nothing to put back
+            await drv.close()
+            slot.opened = False
             return
         try:
             await drv.stream_stop()
