@@ -161,7 +161,7 @@ def _explain(exc: BaseException) -> str:
         from pydantic import ValidationError
         from sqlalchemy.exc import SQLAlchemyError
     except ImportError:  # pragma: no cover - both are dependencies
-        ValidationError = SQLAlchemyError = ()  # noqa: N806
+        ValidationError = SQLAlchemyError = ()
     if isinstance(exc, ValidationError):
         e = exc.errors()[0]
         return f"{'.'.join(map(str, e['loc'])) or 'value'}: {e['msg']}"

@@ -16,6 +16,7 @@ import numpy as np
 
 from station import analysis
 from station import mcap_recorder as layout
+from station.devices.gimbal_profile import GimbalLatched
 from station.devices.unit import UnitError, UnitPortInUse, UnitTimeout
 from station.engine import documents as docs
 from station.engine.control import RunInterrupted
@@ -103,12 +104,9 @@ class UnitSteps:
             status = await self.e.gimbal.read()
         except Exception as exc:  # GimbalError, a closed link: either way it does not answer
             return RunInterrupted("fault", "GIMBAL_LINK", f"the gimbal does not answer: {exc}")
-        for ax in status.axes.values():
-            if ax.faulted:
-                code = "GIMBAL_ESTOP" if ax.estop or ax.alarm_name == "ESTOP" else "GIMBAL_ALARM"
-                return RunInterrupted("fault", code, f"the gimbal's {ax.axis} axis reports alarm {ax.alarm_code} "
-                                      f"({ax.alarm_name}) before the run: it must be cleared deliberately at "
-                                      "the fixture before a plate can start")
+        if status.latched:  # the same refusal as the engine's own check before ENABLE
+            return RunInterrupted("fault", "GIMBAL_LATCHED", f"{GimbalLatched(status.latched)}; nothing was moved "
+                                  "(a technician clears it: station gimbal clear, or the bay's reset on the dashboard)")
         return None
 
     async def _preflight_one(self, slot: UnitSlot) -> None:
