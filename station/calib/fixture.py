@@ -1,0 +1,178 @@
+"""The fixture as a measured instrument: its geometry, the poses it really makes, the commands that compensate
+it, and the case-frame gravity matrix that follows. Pure math (numpy/scipy); see docs/calibration-math.md.
+
+Orientation of a unit's case (case axes -> world axes, world z up) at commanded encoder angles (o, i):
+
+    R = L · Rx(o + δo) · Rz(γ) · Ry(i + δi) · M_s          L = Ry(λy) · Rx(λx)
+
+L the base's level error, δo/δi the encoder zero offsets (true angle = encoder + offset), γ the inner axis'
+non-orthogonality to the outer (its angle to the outer axis is 90° + γ), M_s slot s's mounting (a rotation
+vector in plate axes). The rotations are written out here by hand, independently of the simulator's scipy
+implementation, so that the cross-check between the two means something.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from .accel import _check_detected, _face_means, _linear_sigma, fit_gravity_matrix, polar_tilt
+from .faces import FACES
+from .model import AccelBiasScale, Estimate, GravityMatrix, StaticCapture
+
+GRAVITY_WORLD = np.array([0.0, 0.0, -1.0])
+
+
+def rot(axis: str, deg: np.ndarray | float) -> np.ndarray:
+    """Rotation matrices about x, y or z by `deg` (scalar -> (3,3), (N,) -> (N,3,3))."""
+    a = np.radians(np.asarray(deg, dtype=float))
+    c, s = np.cos(a), np.sin(a)
+    one, zero = np.ones_like(a), np.zeros_like(a)
+    rows = {
+        "x": [[one, zero, zero], [zero, c, -s], [zero, s, c]],
+        "y": [[c, zero, s], [zero, one, zero], [-s, zero, c]],
+        "z": [[c, -s, zero], [s, c, zero], [zero, zero, one]],
+    }[axis]
+    return np.moveaxis(np.array(rows, dtype=float), (0, 1), (-2, -1))
+
+
+def rotvec_matrix(rotvec_deg: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation vector(s) in deg, (3,) or (N,3), -> (3,3) or (N,3,3)."""
+    v = np.radians(np.asarray(rotvec_deg, dtype=float))
+    theta = np.linalg.norm(v, axis=-1)[..., None, None]
+    k = np.zeros((*v.shape[:-1], 3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    k = k - np.swapaxes(k, -1, -2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.where(theta > 1e-12, np.sin(theta) / theta, 1.0 - theta**2 / 6.0)
+        b = np.where(theta > 1e-12, (1.0 - np.cos(theta)) / theta**2, 0.5 - theta**2 / 24.0)
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def matrix_rotvec(m: np.ndarray) -> np.ndarray:
+    """Inverse of rotvec_matrix for one rotation of less than 180°, deg."""
+    sin_axis = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]) / 2.0
+    s = np.linalg.norm(sin_axis)
+    angle = np.arctan2(s, (np.trace(m) - 1.0) / 2.0)
+    return np.degrees(sin_axis * (angle / s if s > 1e-15 else 1.0))
+
+
+def _frozen(m: Mapping) -> Mapping:
+    return MappingProxyType({int(k): tuple(float(x) for x in v) for k, v in m.items()})
+
+
+@dataclass(frozen=True, eq=False)
+class FixtureModel:
+    """A bay's geometry, all angles in degrees. Slots are 0-based, as on the plate."""
+
+    level_x_deg: float = 0.0
+    level_y_deg: float = 0.0
+    outer_offset_deg: float = 0.0
+    inner_offset_deg: float = 0.0
+    nonorth_deg: float = 0.0
+    mounts_deg: Mapping[int, tuple[float, float, float]] = field(default_factory=dict)  # slot -> rotvec
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mounts_deg", _frozen(self.mounts_deg))
+
+    def mount(self, slot: int | None) -> np.ndarray:
+        """M_s (plate -> case); identity for a slot the model does not know, or None (the plate itself)."""
+        return rotvec_matrix(self.mounts_deg.get(slot, (0.0, 0.0, 0.0)) if slot is not None else np.zeros(3))
+
+    def plate_rotation(self, outer_deg, inner_deg) -> np.ndarray:
+        """The plate's true orientation at commanded (encoder) angles; (3,3), or (N,3,3) for arrays."""
+        level = rot("y", self.level_y_deg) @ rot("x", self.level_x_deg)
+        return (level @ rot("x", np.asarray(outer_deg, dtype=float) + self.outer_offset_deg)
+                @ rot("z", self.nonorth_deg) @ rot("y", np.asarray(inner_deg, dtype=float) + self.inner_offset_deg))
+
+    def case_rotation(self, slot: int | None, outer_deg, inner_deg) -> np.ndarray:
+        return self.plate_rotation(outer_deg, inner_deg) @ self.mount(slot)
+
+    def gravity_case(self, slot: int | None, outer_deg, inner_deg) -> np.ndarray:
+        """True gravity in the case axes of `slot` (g), (3,) or (N,3): what a perfect case-frame unit reads."""
+        r = self.case_rotation(slot, outer_deg, inner_deg)
+        return np.swapaxes(r, -1, -2) @ GRAVITY_WORLD
+
+    def command(self, outer_deg: float, inner_deg: float, slot: int | None = None) -> tuple[float, float]:
+        """Encoder angles that put gravity where the ideal gimbal at (outer, inner) would put it, in the
+        plate's axes (slot None) or in `slot`'s case axes.
+
+        Two axes set gravity's direction (two degrees of freedom) exactly; what is left is a yaw about the
+        vertical, which gravity does not see. Gauss-Newton from the nominal angles less the offsets."""
+        want = (rot("x", outer_deg) @ rot("y", inner_deg)).T @ GRAVITY_WORLD
+        x = np.array([outer_deg - self.outer_offset_deg - self.level_x_deg, inner_deg - self.inner_offset_deg])
+        h = 1e-6
+        for _ in range(8):
+            g0 = self.gravity_case(slot, *x)
+            jac = np.stack([(self.gravity_case(slot, *(x + d)) - self.gravity_case(slot, *(x - d))) / (2 * h)
+                            for d in (np.array([h, 0.0]), np.array([0.0, h]))], axis=1)
+            # rcond drops the direction two axes do not have (gravity along the inner axis, +-y up)
+            step = np.linalg.lstsq(jac, want - g0, rcond=0.05)[0]
+            x = x + step
+            if np.max(np.abs(step)) < 1e-11:
+                break
+        return float(x[0]), float(x[1])
+
+    def as_dict(self) -> dict:
+        return {"level_x_deg": self.level_x_deg, "level_y_deg": self.level_y_deg,
+                "outer_offset_deg": self.outer_offset_deg, "inner_offset_deg": self.inner_offset_deg,
+                "nonorth_deg": self.nonorth_deg,
+                "mounts_deg": {str(k): list(v) for k, v in sorted(self.mounts_deg.items())}}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> FixtureModel:
+        return cls(**{k: float(d.get(k, 0.0)) for k in ("level_x_deg", "level_y_deg", "outer_offset_deg",
+                                                          "inner_offset_deg", "nonorth_deg")},
+                   mounts_deg={int(k): tuple(v) for k, v in dict(d.get("mounts_deg", {})).items()})
+
+
+def case_gravity_targets(model: FixtureModel, slot: int, poses: Mapping[str, tuple[float, float]]
+                         ) -> dict[str, np.ndarray]:
+    """True gravity in the case of `slot` at each face's commanded pose: the pass-2 targets."""
+    return {face: model.gravity_case(slot, *pose) for face, pose in poses.items()}
+
+
+def estimate_case_gravity_matrix(
+    faces: Mapping[str, StaticCapture],
+    bias_scale: AccelBiasScale,
+    targets: Mapping[str, np.ndarray],
+    check_faces: bool = True,
+    autocorr: bool = True,
+) -> GravityMatrix:
+    """Pass 2 in the case frame: G with G·a_bs,f ≈ g_f, g_f the *true* gravity in the case at face f's capture
+    (from the fixture model) instead of accel.estimate_gravity_matrix's nominal face vectors. Same linearised
+    uncertainty (the targets are taken as exact: the model's own uncertainty is the characterisation's)."""
+    raw = _face_means(faces, autocorr)
+    if set(targets) != set(FACES):
+        raise ValueError(f"need a target for each of the six faces {FACES}, got {sorted(targets)}")
+    goal = np.array([np.asarray(targets[f], dtype=float) for f in FACES])
+    m_raw = np.array([raw[f].value for f in FACES])
+    s_raw = np.array([raw[f].sigma for f in FACES])
+
+    def outputs(x: np.ndarray) -> np.ndarray:
+        b, s, m = x[:3], x[3:6], x[6:].reshape(6, 3)
+        g = fit_gravity_matrix((m - b) / s, goal)
+        _, tilt, nonorth = polar_tilt(g)
+        return np.concatenate([g.ravel(), [tilt, nonorth]])
+
+    corrected = (m_raw - bias_scale.bias.value) / bias_scale.scale.value
+    if check_faces:
+        _check_detected(dict(zip(FACES, corrected, strict=True)), "pass 2")
+    g = fit_gravity_matrix(corrected, goal)
+    u, tilt, nonorth = polar_tilt(g)
+    x0 = np.concatenate([bias_scale.bias.value, bias_scale.scale.value, m_raw.ravel()])
+    sx = np.concatenate([bias_scale.bias.sigma, bias_scale.scale.sigma, s_raw.ravel()])
+    sig = _linear_sigma(outputs, x0, sx)
+    resid = corrected @ g.T - goal
+    return GravityMatrix(
+        G=g,
+        sigma=sig[:9].reshape(3, 3),
+        tilt_deg=Estimate(tilt, sig[9]),
+        non_orthogonality=Estimate(nonorth, sig[10]),
+        rotation=u,
+        residual_rms_g=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))),
+        face_means={f: Estimate(corrected[i], s_raw[i] / bias_scale.scale.value) for i, f in enumerate(FACES)},
+    )
