@@ -2,7 +2,8 @@
 verification errors, and the defects the analysis must show (noise, a unit shifting in its slot).
 
 Bounds: with the firmware's exact capture windows host and unit average the same samples, so agreement z
-is float32 rounding (~1e-5) for static quantities; the gyro scale differs by the firmware's rectangle sum
+is the firmware's float32 arithmetic (~0.01, tests/fixtures/test_unit_float32.py) for static quantities; the
+gyro scale differs by the firmware's rectangle sum
 versus the host's trapezoid and a few rest samples the firmware drops at block edges, z ~ 0.1. Truth bounds
 as in tests/fixtures/test_unit_procedure.py (6σ of the noise model plus the factory tempco error)."""
 
@@ -36,7 +37,7 @@ def test_host_agrees_with_unit_far_better_than_k(analyses):
     for a in analyses:
         agree = {m.name: m.value for m in a.measurements if m.name.startswith("agree.")}
         assert len(agree) == 11, sorted(agree)
-        assert max(v for k, v in agree.items() if "gyro.scale" not in k) < 0.01, agree
+        assert max(v for k, v in agree.items() if "gyro.scale" not in k) < 0.05, agree
         assert max(agree["agree.gyro.scale.x"], agree["agree.gyro.scale.y"]) < 0.5, agree
 
 
