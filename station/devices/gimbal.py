@@ -222,9 +222,8 @@ class MoveStatus:
             if isinstance(exc, GimbalFault | MoveTimeout | PositionError):
                 # a pair must not go on with one axis faulted; a latched axis has halted already and
                 # gets nothing (a command to it could overwrite the alarm code that says why it stopped)
-                axes = [a for a in self.targets if self.last is None or not self.last[a].faulted]
-                log.warning("gimbal move failed (%s): stopping %s", exc, axes)
-                await d.stop_quietly(axes)
+                log.warning("gimbal move failed (%s): stopping the unlatched of %s", exc, list(self.targets))
+                await d.stop_unlatched(self.targets)
         finally:
             self._t1 = self._loop.time()
             self.done, self.success = True, self.exception is None
@@ -392,6 +391,17 @@ class GimbalDriver:
                 errors.append(exc)
         if errors:
             raise errors[0]
+
+    async def stop_unlatched(self, axes) -> list[str]:
+        """STOP each axis that reads clear just before (a latched one has halted, and a command it refuses
+        would overwrite its alarm code); errors are swallowed. Returns the axes stopped."""
+        stopped = []
+        for a in axes:
+            with contextlib.suppress(GimbalError):
+                if not (await self.read_axis(a)).faulted:
+                    await self.command("stop", a)
+                    stopped.append(a)
+        return stopped
 
     async def stop_quietly(self, axes) -> None:
         for a in axes:

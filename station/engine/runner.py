@@ -291,9 +291,7 @@ class Engine:
         try:
             if status is not None and (safety or status.latched):
                 self._note_latches(status, reason)
-                for a in status.axes.values():
-                    if not a.faulted:
-                        await self.gimbal.stop(a.axis)
+                await self.gimbal.stop_unlatched(self.gimbal.axes)
             elif not safety:
                 await self.gimbal.stop()
                 await (await self.gimbal.move(outer=0.0, inner=0.0, velocity=90.0, accel=360.0)).wait()

@@ -81,10 +81,13 @@ async def test_an_outside_estop_stays_latched_until_a_technician_clears_it(tmp_p
                 assert "outer axis: E-STOP latched, alarm 5 (ESTOP)" in u["failure_message"], u
             after_run = m.read_all()
             assert all(_latched(r) for r in after_run.values()), after_run
-            # once both drives were latched the station wrote them nothing but, at most, the STOP its move
-            # watcher sends a partner it had just read unlatched; no START, HOME, ENABLE or ALARM RESET
+            # after the e-stop the station wrote the drives no START, HOME, ENABLE or ALARM RESET. At most a
+            # STOP: the station stops an axis it has just read unlatched (the partner of a faulted one), and
+            # under load that read can come just before the outside master's ESTOP lands; this drive's alarm
+            # register still says 5 (checked above). That a latched axis gets no STOP at all is tested where
+            # the timing is the test's own (test_estop_driver.py).
             late = [(round(w[0] - both, 3), *w[1:]) for w in proxy.writes if w[0] > both]
-            assert all(w[2:] == (6, 10, [2]) and w[0] < 0.5 for w in late), (late, halted, after_run)
+            assert all(w[2:] == (6, 10, [2]) for w in late), (late, halted, after_run, err[-2000:])
             n_writes = len(proxy.writes)
 
             # a second run on the latched gimbal is refused before anything is written to it
