@@ -5,6 +5,10 @@ clear is ALARM RESET on the latched axes only (no ENABLE), read back."""
 from __future__ import annotations
 
 import asyncio
+import os
+import pty
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -72,3 +76,31 @@ async def test_the_clear_resets_only_latched_axes_and_reads_them_back(rig):
     assert [a.axis for a in before.latched] == ["inner"] and before.inner.alarm_code == 7
     assert resets == ["inner"] and not after.latched
     assert after.outer.enabled and not after.inner.enabled  # re-arming is the next run's, on a clean drive
+
+
+async def _clear_at_a_terminal(url: str, answer: str, data_dir) -> tuple[int, str]:
+    """`station gimbal clear` with its stdin on a pty (a person at a terminal) typing `answer`."""
+    master, slave = pty.openpty()
+    try:
+        proc = await asyncio.create_subprocess_exec(
+            str(Path(sys.executable).with_name("station")), "gimbal", "clear", "--gimbal", url,
+            "--data-dir", str(data_dir), stdin=slave, stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.STDOUT)
+        os.write(master, answer.encode() + b"\n")
+        out, _ = await asyncio.wait_for(proc.communicate(), 60)
+        return proc.returncode, out.decode()
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+async def test_the_cli_clear_asks_a_person_first(rig, tmp_path):
+    gimbal, d = rig
+    gimbal.estop()
+    url = d.url
+    rc, out = await _clear_at_a_terminal(url, "n", tmp_path)
+    assert rc == 2 and "not cleared" in out and "E-STOP latched, alarm 5 (ESTOP)" in out, out
+    assert gimbal.outer.snapshot().alarm is Alarm.ESTOP and gimbal.inner.snapshot().alarm is Alarm.ESTOP
+    rc, out = await _clear_at_a_terminal(url, "y", tmp_path)
+    assert rc == 0 and "cleared" in out, out
+    assert gimbal.outer.snapshot().alarm is Alarm.NONE and gimbal.inner.snapshot().alarm is Alarm.NONE
