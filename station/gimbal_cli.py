@@ -112,9 +112,10 @@ def _confirm(st: GimbalStatus) -> bool:
     if not sys.stdin.isatty():
         return False
     print(f"latched: {'; '.join(latch_text(a) for a in st.latched)}", file=sys.stderr)
-    answer = input("Clear it? Only when the fixture is safe (cause found, e-stop released, nobody in the "
-                   "cell). [y/N] ")
-    return answer.strip().lower() in ("y", "yes")
+    # the question goes to stderr: stdout stays the command's answer (--json)
+    print("Clear it? Only when the fixture is safe (cause found, e-stop released, nobody in the cell). [y/N] ",
+          end="", file=sys.stderr, flush=True)
+    return sys.stdin.readline().strip().lower() in ("y", "yes")
 
 
 def _audit(args, before: GimbalStatus, after: GimbalStatus, cleared: bool) -> str:
