@@ -20,7 +20,7 @@ from tests.service.helpers import fast_recipe
 from tests.station.plate import at_step, run_sim_plate
 from tests.station.simproc import LoggingProxy, station, station_sim
 
-pytestmark = pytest.mark.timeout(600)  # three runs and five CLI calls; slow on a loaded 2-core machine
+pytestmark = pytest.mark.timeout(900)  # three runs and five CLI calls; slow on a loaded 2-core machine
 ESTOP, DRIVE_FAULT = 5, 7
 
 
