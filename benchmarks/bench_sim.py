@@ -1,7 +1,12 @@
 """Simulator benchmarks: wall time of the manual's whole procedure at a given speed, and the CPU cost of
-units streaming at 500 Hz (simulator side plus a reader that decodes every frame).
+units streaming at 500 Hz split between the simulator and the station.
 
-    .venv/bin/python -m benchmarks.bench_sim [--speed 20] [--units 1] [--stream-seconds 20]
+    .venv/bin/python -m benchmarks.bench_sim [--speed 1] [--units 8] [--stream-seconds 20]
+
+The streaming figure runs the simulator as its own `station-sim` process and, in this process, one station
+`UnitDriver` per unit with the engine's stream pump (`since()` every 20 ms into a list of chunks), so each side's
+CPU is its own process's: `/proc/<pid>/stat` for the simulator, `getrusage` for the station. The cost is in
+ms of CPU per unit-second of simulated time, the simulated time counted by the units' own ticks.
 """
 
 from __future__ import annotations
@@ -9,17 +14,29 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import resource
+import subprocess
+import sys
 import time
+from pathlib import Path
 
+from benchmarks.bench_capacity import ROOT, proc_cpu
 from fixtures.bay import BaySettings, SimBay
-from station.protocol.messages import Content
-from tests.simclient import UnitClient, pumped_sleep, run_procedure
+from station.devices.unit import ALL_CONTENT, UnitDriver
+from station.protocol.messages import TICK_HZ
+from tests.simclient import UnitClient, run_procedure
+
+PUMP_S = 0.02  # the engine's stream pump period (station/engine/monitors.py)
 
 
 def cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
+
+
+def sys_s() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_stime
 
 
 async def procedure(speed: float, units: int) -> dict:
@@ -40,51 +57,104 @@ async def procedure(speed: float, units: int) -> dict:
         return out
 
 
-async def streaming(speed: float, units: int, seconds: float) -> dict:
-    async with SimBay(BaySettings(units=units, speed=speed, seed=2)) as bay:
-        clients = [UnitClient(u.port.path) for u in bay.units]
-        for c in clients:
-            await c.stream(500, Content.RAW | Content.CAL | Content.EULER)
-        await pumped_sleep(bay, clients, 1.0)
-        for c in clients:
-            c.blocks.clear()
-        t_sim, t_cpu = bay.clock.now(), cpu_s()
-        await pumped_sleep(bay, clients, seconds)
-        sim = bay.clock.now() - t_sim
-        cpu = cpu_s() - t_cpu
-        samples = sum(sum(len(b.records) for b in c.blocks) for c in clients)
-        missing = 0
-        for c in clients:
-            ticks = [t for b in c.blocks for t in b.ticks.tolist()]
-            missing += (ticks[-1] - ticks[0] + 1) - len(ticks) if ticks else 0
-        for c in clients:
-            c.close()
+def _pump(drivers: list[UnitDriver], last: list[int], chunks: list[list]) -> None:
+    for i, d in enumerate(drivers):
+        if d.samples.last_tick is None or d.samples.last_tick <= last[i]:
+            continue  # as the engine's pump: nothing new
+        new = d.samples.since(last[i] + 1)
+        if len(new):
+            chunks[i].append(new)
+            last[i] = int(new["tick"][-1])
+
+
+def _spy(pid: int, out: Path, seconds: float) -> subprocess.Popen:
+    spy = Path(sys.executable).with_name("py-spy")
+    return subprocess.Popen([str(spy), "record", "--pid", str(pid), "--duration", str(max(1, int(seconds))),
+                             "--rate", "200", "--format", "raw", "--output", str(out), "--nonblocking"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+async def streaming(speed: float, units: int, seconds: float, block: bool = True,
+                    profile: Path | None = None) -> dict:
+    """`seconds` of simulated time with every unit streaming everything at 500 Hz; with `profile`, py-spy
+    records both processes meanwhile into profile/station.txt and profile/sim.txt."""
+    sim = subprocess.Popen([sys.executable, "-m", "fixtures.cli", "--units", str(units), "--speed", str(speed),
+                            "--modbus-port", "0", "--seed", "2"], cwd=ROOT, stdout=subprocess.PIPE)
+    drivers: list[UnitDriver] = []
+    try:
+        line = sim.stdout.readline()
+        if not line:
+            raise RuntimeError("station-sim did not start")
+        ports = [u["port"] for u in json.loads(line)["units"]]
+        drivers = [UnitDriver(p, time_scale=speed) for p in ports]
+        for d in drivers:
+            await d.open()
+        for d in drivers:
+            await d.stream_start(500, ALL_CONTENT, **({} if block else {"block": False}))
+        last, chunks = [-1] * units, [[] for _ in drivers]
+        t_end = time.monotonic() + 1.0 / speed + 0.5  # warm up: the stream running, the buffers allocated
+        while time.monotonic() < t_end:
+            _pump(drivers, last, chunks)
+            await asyncio.sleep(PUMP_S)
+        tick0 = list(last)
+        spies = []
+        if profile is not None:
+            profile.mkdir(parents=True, exist_ok=True)
+            spies = [_spy(os.getpid(), profile / "station.txt", seconds / speed),
+                     _spy(sim.pid, profile / "sim.txt", seconds / speed)]
+        c_st, c_sys, c_sim, t0 = cpu_s(), sys_s(), proc_cpu(sim.pid), time.monotonic()
+        while min(last[i] - tick0[i] for i in range(units)) < seconds * TICK_HZ:
+            _pump(drivers, last, chunks)
+            await asyncio.sleep(PUMP_S)
+            if time.monotonic() - t0 > 10 * seconds / speed + 30:
+                raise RuntimeError("the stream stalled")
+        c_st, c_sys, c_sim, wall = cpu_s() - c_st, sys_s() - c_sys, proc_cpu(sim.pid) - c_sim, time.monotonic() - t0
+        unit_s = sum(last[i] - tick0[i] for i in range(units)) / TICK_HZ
+        stats = [d.link_stats() for d in drivers]
+        for d in drivers:
+            await d.stream_stop()
+        for spy in spies:
+            await asyncio.to_thread(spy.wait, 30)
         return {
-            "units": units,
-            "sim_s": round(sim, 2),
-            "samples": samples,
-            "samples_per_unit_per_s": round(samples / units / sim, 1),
-            "cpu_ms_per_unit_per_sim_s": round(1000 * cpu / units / sim, 2),
-            "missing_ticks_inside_received_range": missing,
-            "loop_overruns": bay.loop_overruns,
+            "units": units, "speed": speed, "block_mode": block, "unit_seconds": round(unit_s, 1),
+            "wall_s": round(wall, 2),
+            "station_cpu_ms_per_unit_s": round(1000 * c_st / unit_s, 2),
+            "station_sys_ms_per_unit_s": round(1000 * c_sys / unit_s, 2),  # of which in the kernel
+            "sim_cpu_ms_per_unit_s": round(1000 * c_sim / unit_s, 2),
+            "sample_gaps": sum(s["sample_gaps"] for s in stats),
+            "crc_errors": sum(s["crc_errors"] for s in stats),
+            "frames": sum(s["frames"] for s in stats),
         }
+    finally:
+        for d in drivers:
+            await d.close()
+        sim.terminate()
+        try:
+            sim.wait(10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait()
+        sim.stdout.close()
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("--speed", type=float, default=20)
-    p.add_argument("--units", type=int, default=1)
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--units", type=int, default=8)
     p.add_argument("--stream-seconds", type=float, default=20)
+    p.add_argument("--procedure-speed", type=float, default=20, help="speed of the in-process procedure run")
+    p.add_argument("--no-procedure", action="store_true", help="only the streaming figures")
+    p.add_argument("--per-sample", action="store_true", help="also stream without block mode")
+    p.add_argument("--profile", type=Path, help="py-spy both sides of the streaming run into this directory "
+                   "(py-spy installed in the venv; the profile adds CPU to both figures)")
     a = p.parse_args()
-    print(
-        json.dumps(
-            {
-                "procedure": asyncio.run(procedure(a.speed, a.units)),
-                "streaming_500hz": asyncio.run(streaming(a.speed, a.units, a.stream_seconds)),
-            },
-            indent=1,
-        )
-    )
+    out = {}
+    if not a.no_procedure:
+        out["procedure"] = asyncio.run(procedure(a.procedure_speed, 1))
+    out["streaming_500hz"] = asyncio.run(streaming(a.speed, a.units, a.stream_seconds, profile=a.profile))
+    if a.per_sample:
+        out["streaming_500hz_per_sample"] = asyncio.run(streaming(a.speed, a.units, a.stream_seconds, block=False))
+    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

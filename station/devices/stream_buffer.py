@@ -4,11 +4,12 @@ continuity bookkeeping (missing ticks) for the link statistics."""
 from __future__ import annotations
 
 import functools
+import itertools
 import logging
 
 import numpy as np
 
-from station.protocol.messages import TICK_HZ, SampleBlock, sample_dtype
+from station.protocol.messages import TICK_HZ, SampleBlock, SampleRun, sample_dtype
 
 log = logging.getLogger(__name__)
 _WRAP = 1 << 32  # ticks are u32 on the wire
@@ -18,6 +19,17 @@ _MIN_ALLOC = 4096
 @functools.cache
 def tick_dtype(content: int) -> np.dtype:
     return np.dtype([("tick", "<i8"), *sample_dtype(content).descr])
+
+
+def _with_ticks(ticks: np.ndarray, recs: np.ndarray, content: int) -> np.ndarray:
+    n, dt = len(ticks), tick_dtype(content)
+    rec = np.empty(n, dtype=dt)
+    rec["tick"] = ticks
+    # the records' bytes in one copy: tick_dtype is the tick then the wire record, both packed (a copy per
+    # field, or a structured assignment, cost several times more)
+    raw = np.ascontiguousarray(recs, dtype=sample_dtype(content)).view(np.uint8).reshape(n, -1)
+    rec.view(np.uint8).reshape(n, dt.itemsize)[:, 8:] = raw
+    return rec
 
 
 class StreamBuffer:
@@ -91,12 +103,53 @@ class StreamBuffer:
                 self.gap_events += 1
         self._step, self._continuous, self.content = block.tick_step, True, block.content
         self.last_tick = int(ticks[-1])
-        rec = np.empty(len(ticks), dtype=tick_dtype(block.content))
-        rec["tick"] = ticks
-        for name in recs.dtype.names:
-            rec[name] = recs[name]
-        self.records += len(rec)
-        self._store(rec)
+        self.records += len(ticks)
+        self._store(_with_ticks(ticks, recs, block.content))
+
+    def append_run(self, run: SampleRun) -> None:
+        """Several blocks at once, exactly as `append` of each in turn would take them: the records go in with
+        one copy, and the block bookkeeping is on plain ints (a read holds a few blocks: numpy calls on arrays
+        that short cost more than they save). Runs whose ticks do not simply increase take the per-block path."""
+        c, step = run.count, run.tick_step
+        firsts = run.first_ticks.tolist()
+        if not firsts:
+            return
+        start = self.unwrap(firsts[0])
+        careful = c == 0 or step == 0 or (self.content is not None and run.content != self.content) or (
+            self.last_tick is not None and start <= self.last_tick)
+        starts, inner_missing, inner_events = [start], 0, 0
+        for a, b in itertools.pairwise(firsts):
+            if careful:
+                break
+            d = (b - a) % _WRAP  # u32 on the wire: a block's start relative to the one before
+            if d > _WRAP // 2 or d < c * step:
+                careful = True  # overlapping or reordered
+                break
+            if (gap := d // step - c) > 0:
+                inner_missing, inner_events = inner_missing + gap, inner_events + 1
+            starts.append(starts[-1] + d)
+        if careful:
+            for block in run.blocks():
+                self.append(block)
+            return
+        self.blocks += len(firsts)
+        # gaps: before the run (as append counts them), then between its blocks
+        if self._continuous and self._step == step and self.last_tick is not None:
+            missing = (start - self.last_tick) // step - 1
+            if missing > 0:
+                self.missing += missing
+                self.gap_events += 1
+        self.missing += inner_missing
+        self.gap_events += inner_events
+        if inner_events:
+            offsets = np.arange(0, c * step, step, dtype=np.int64)
+            ticks = np.add.outer(np.array(starts, dtype=np.int64), offsets).reshape(-1)
+        else:
+            ticks = np.arange(start, start + len(firsts) * c * step, step, dtype=np.int64)
+        self._step, self._continuous, self.content = step, True, run.content
+        self.last_tick = starts[-1] + (c - 1) * step
+        self.records += len(ticks)
+        self._store(_with_ticks(ticks, run.records, run.content))
 
     def _store(self, rec: np.ndarray) -> None:
         if len(rec) > self.capacity:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 from collections import Counter, deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import NoReturn
@@ -40,6 +41,7 @@ from station.protocol.messages import (
     Status,
     StatusFlag,
     StreamStart,
+    decode_samples,
     pack_u32,
 )
 
@@ -50,6 +52,9 @@ CAPTURE_S = CAPTURE_TICKS / TICK_HZ
 POLL_S = 0.002  # wall-clock read poll period
 READ_BUDGET = 1 << 18  # bytes taken per wake-up at most
 LINK_MIN_WALL_S = 2.0  # a stream silent this long in wall time is a lost link, however fast the simulation
+STREAM_READ_S = 0.02  # wall-clock read period while only a stream flows (the engine's pump period)
+PACED_READ_MAX = 4096  # bytes: a read bringing more than this is not paced (the stream is fast)
+WATCH_S = 0.05  # the longest the reader sleeps without looking at the link watchdog
 STALL_S = 0.03  # wall-clock idle time after which a buffered partial frame is taken for junk
 MIN_WALL_S = 0.5  # no wait shorter than this in wall time: a busy event loop answers late, whatever the speed
 _TAIL = MAX_PAYLOAD + OVERHEAD  # the parser never holds more than one frame's bytes
@@ -106,6 +111,7 @@ class UnitDriver:
         self._retired = [0, 0, 0]  # frames, crc errors, dropped bytes of parsers replaced after a stall
         self._tail = bytearray()
         self._pending: dict[int, asyncio.Future[Frame]] = {}
+        self._wake: asyncio.Future | None = None  # what the reader sleeps on
         self._results: asyncio.Queue[CalResultEvent] = asyncio.Queue()
         self._boot = asyncio.Event()
         self._lock = asyncio.Lock()
@@ -315,6 +321,7 @@ class UnitDriver:
         try:
             try:
                 self._ser.write(encode_frame(cmd, seq, payload))
+                self._poke()
                 if self.on_frame is not None:
                     self.on_frame("tx", cmd, seq, payload)
             except (serial.SerialException, OSError) as exc:
@@ -342,6 +349,7 @@ class UnitDriver:
 
     async def _read_loop(self) -> None:
         loop = asyncio.get_running_loop()
+        fd = _fileno(self._ser)
         while True:
             try:
                 data = self._drain()
@@ -353,18 +361,60 @@ class UnitDriver:
                 self._last_rx = now
                 self._tail += data
                 del self._tail[:-_TAIL]
-                self._deliver(self._parser.feed(data), now)
+                self._deliver(*self._parser.feed_split(data, Event.SAMPLES), now)
             elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
                 self._unstick(now)
             silent = max(self.link_min_wall_s, self.link_timeout_s / self.time_scale)
             if self.streaming and self._link_ok and now - self._last_frame > silent:
                 self._set_link(False, "stream silent")
-            await asyncio.sleep(0 if data else POLL_S)
+            if fd is None:
+                await asyncio.sleep(0 if data else POLL_S)
+            else:
+                await self._wait_input(loop, fd, len(data))
+
+    async def _wait_input(self, loop: asyncio.AbstractEventLoop, fd: int, got: int) -> None:
+        """Sleep until there is something to read. While only a slow stream flows, read it every STREAM_READ_S
+        (the engine's pump takes samples no more often than that, and a wake-up per write of the unit cost
+        more than the decoding); while an answer is awaited, nothing streams or a read brought much (a pty
+        holds only ~20 KB: a fast simulation would fill it), wake as soon as bytes come."""
+        self._wake = wake = loop.create_future()
+        had_data = 0 < got <= PACED_READ_MAX
+        eager = bool(self._pending) or not self.streaming
+        if not eager and had_data:
+            timer = loop.call_later(STREAM_READ_S, _resolve, wake)  # _exchange resolves it early
+        else:
+            loop.add_reader(fd, _resolve, wake)
+            timer = loop.call_later(STALL_S if self._parser.buffered > 1 else WATCH_S, _resolve, wake)
+        try:
+            await wake
+        finally:
+            timer.cancel()
+            if eager or not had_data:
+                loop.remove_reader(fd)
+            self._wake = None
+
+    def _poke(self) -> None:
+        # a command went out: stop any stream-paced sleep so its answer is read the moment it arrives
+        if self._wake is not None:
+            _resolve(self._wake)
 
     def _drain(self) -> bytes:
-        # a pty hands out a few KiB per read: take all that is there (bounded), so a busy event loop that
-        # wakes this reader rarely still keeps up with a fast stream
+        # take all that is there (bounded), so a reader woken rarely still keeps up with a fast stream
         chunks, total = [], 0
+        if type(self._ser) is serial.Serial:  # a tty: read its fd directly, without pyserial's select per call
+            fd = self._ser.fd
+            while total < READ_BUDGET:
+                try:
+                    data = os.read(fd, 65536)
+                except BlockingIOError:
+                    break
+                if not data:  # a tty with VMIN 0 reads empty when idle; pyserial's read tells a device gone
+                    if not chunks and (data := self._ser.read(65536)):
+                        chunks.append(data)
+                    break
+                chunks.append(data)
+                total += len(data)
+            return b"".join(chunks)
         while total < READ_BUDGET and (data := self._ser.read(65536)):  # timeout=0: what is there
             chunks.append(data)
             total += len(data)
@@ -381,18 +431,25 @@ class UnitDriver:
                              self._retired[2] + old.dropped_bytes + 1]
             self._parser, self._tail = FrameParser(), bytearray(held[1:])
             self._stats["stalls"] += 1
-            self._deliver(self._parser.feed(held[1:]), now)
+            self._deliver(*self._parser.feed_split(held[1:], Event.SAMPLES), now)
 
-    def _deliver(self, frames: list[Frame], now: float) -> None:
-        if frames:
+    def _deliver(self, frames: list[Frame], samples: list[bytes], now: float) -> None:
+        if frames or samples:
             self._last_frame = now
             if not self._link_ok and not self._failed:
                 self._set_link(True, "frames received")
+        if samples:  # all of a read's sample frames in one numpy pass (they arrived before any answer is used)
+            runs, bad = decode_samples(samples)
+            for run in runs:
+                self.samples.append_run(run)
+            for _, exc in bad:
+                self._stats["decode_errors"] += 1
+                log.warning("%s: undecodable frame %#04x: %s", self.port, Event.SAMPLES, exc)
         for f in frames:
             if self.on_frame is not None and f.type != Event.SAMPLES:  # the stream is recorded on its own
                 self.on_frame("rx", f.type, f.seq, f.payload)
             try:
-                if f.type == Event.SAMPLES:
+                if f.type == Event.SAMPLES:  # seq != 0: not the unit's stream, yet a block
                     self.samples.append(SampleBlock.unpack(f.payload))
                 elif f.type == Event.CAL_RESULT:
                     ev = CalResultEvent.unpack(f.payload)
@@ -437,6 +494,19 @@ class UnitDriver:
                 self.on_link_change(ok, reason)
             except Exception:
                 log.exception("link-change callback failed")
+
+
+def _fileno(ser: serial.SerialBase) -> int | None:
+    """The port's file descriptor for the event loop to watch, or None (then the reader polls)."""
+    try:
+        return ser.fileno()
+    except (AttributeError, NotImplementedError, OSError, ValueError, serial.SerialException):
+        return None
+
+
+def _resolve(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 def _decode(cls, frame: Frame):

@@ -24,7 +24,8 @@ def pump_once(engine) -> None:
         drv = slot.driver
         if slot.serial is None or not slot.opened:
             continue
-        new = drv.samples.since(slot.last_tick + 1)
+        last = drv.samples.last_tick
+        new = drv.samples.since(slot.last_tick + 1) if last is not None and last > slot.last_tick else ()
         if len(new):
             slot.chunks.append(new)
             slot.last_tick = int(new["tick"][-1])

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 SYNC = b"\xa5\x5a"
 HEADER = struct.Struct("<HBB")  # length, type, seq
+_CRC = struct.Struct("<H")
 MAX_PAYLOAD = 1024
 OVERHEAD = len(SYNC) + HEADER.size + 2
 
@@ -50,43 +51,59 @@ class FrameParser:
         self.dropped_bytes = 0
 
     def feed(self, data: bytes) -> list[Frame]:
+        return self.feed_split(data)[0]
+
+    def feed_split(self, data: bytes, split_type: int | None = None) -> tuple[list[Frame], list[bytes]]:
+        """`feed`, with the payloads of the unit's own frames of `split_type` (seq 0) apart, in arrival order, as
+        bytes: a stream's sample frames then decode in one numpy pass instead of one Frame each.
+
+        The buffer is scanned by index and cut once per call (cutting it per frame moved the whole rest of a
+        large read each time)."""
         self._buf += data
         out: list[Frame] = []
+        split: list[bytes] = []
         buf = self._buf
-        while True:
-            start = buf.find(SYNC)
-            if start < 0:
-                # keep a trailing 0xA5: it may be the first half of a sync split across reads
-                keep = 1 if buf[-1:] == SYNC[:1] else 0
-                self.dropped_bytes += len(buf) - keep
-                del buf[: len(buf) - keep]
-                break
-            if start:
-                self.dropped_bytes += start
-                del buf[:start]
-            if len(buf) < len(SYNC) + HEADER.size:
-                break
-            length, ftype, seq = HEADER.unpack_from(buf, len(SYNC))
-            if length > self._max_payload:
-                self._skip_false_sync()
-                continue
-            total = OVERHEAD + length
-            if len(buf) < total:
-                break
-            body = bytes(buf[len(SYNC) : total - 2])
-            (crc,) = struct.unpack_from("<H", buf, total - 2)
-            if crc != crc16(body):
-                self.crc_errors += 1
-                self._skip_false_sync()
-                continue
-            out.append(Frame(ftype, seq, body[HEADER.size :]))
-            self.frames += 1
-            del buf[:total]
-        return out
-
-    def _skip_false_sync(self) -> None:
-        self.dropped_bytes += 1
-        del self._buf[:1]
+        mv = memoryview(buf)
+        pos, end = 0, len(buf)
+        n_sync, head = len(SYNC), len(SYNC) + HEADER.size
+        try:
+            while True:
+                start = buf.find(SYNC, pos)
+                if start < 0:
+                    # keep a trailing 0xA5: it may be the first half of a sync split across reads
+                    keep = 1 if end > pos and buf[end - 1] == SYNC[0] else 0
+                    self.dropped_bytes += end - pos - keep
+                    pos = end - keep
+                    break
+                self.dropped_bytes += start - pos
+                pos = start
+                if end - pos < head:
+                    break
+                length, ftype, seq = HEADER.unpack_from(buf, pos + n_sync)
+                if length > self._max_payload:
+                    self.dropped_bytes += 1  # a false sync: move on by one byte
+                    pos += 1
+                    continue
+                total = OVERHEAD + length
+                if end - pos < total:
+                    break
+                (crc,) = _CRC.unpack_from(buf, pos + total - 2)
+                if crc != binascii.crc_hqx(mv[pos + n_sync : pos + total - 2], 0xFFFF):
+                    self.crc_errors += 1
+                    self.dropped_bytes += 1
+                    pos += 1
+                    continue
+                payload = bytes(mv[pos + head : pos + total - 2])
+                if ftype == split_type and seq == 0:
+                    split.append(payload)
+                else:
+                    out.append(Frame(ftype, seq, payload))
+                self.frames += 1
+                pos += total
+        finally:
+            mv.release()
+            del buf[:pos]
+        return out, split
 
     @property
     def buffered(self) -> int:

@@ -5,6 +5,7 @@ events) carry seq 0."""
 
 from __future__ import annotations
 
+import binascii
 import functools
 import struct
 from dataclasses import dataclass, fields
@@ -312,6 +313,91 @@ class SampleBlock:
     @property
     def ticks(self) -> np.ndarray:
         return self.first_tick + self.tick_step * np.arange(len(self.records), dtype=np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class SampleRun:
+    """Consecutive SAMPLES blocks of one layout (content, tick step, records per block), decoded together."""
+
+    tick_step: int
+    content: int
+    count: int  # records per block
+    first_ticks: np.ndarray  # u32 per block, as on the wire
+    records: np.ndarray  # all blocks' records, oldest first, dtype sample_dtype(content)
+
+    def blocks(self) -> list[SampleBlock]:
+        c = self.count
+        return [SampleBlock(int(t), self.tick_step, self.content, self.records[i * c : (i + 1) * c])
+                for i, t in enumerate(self.first_ticks.tolist())]
+
+
+_ALL_CONTENT = int(Content.RAW | Content.CAL | Content.EULER)
+
+
+@functools.cache
+def _block_dtype(content: int, count: int) -> np.dtype:
+    return np.dtype([("first_tick", "<u4"), ("tick_step", "u1"), ("count", "u1"), ("content", "u1"),
+                     ("records", sample_dtype(content), (count,))])
+
+
+def decode_samples(payloads: list[bytes]) -> tuple[list[SampleRun], list[tuple[bytes, MessageError]]]:
+    """SAMPLES payloads, in arrival order -> runs, and the payloads that do not decode with their error.
+
+    Consecutive payloads with the same length and the same step, count and content bytes are one run, read
+    with one `np.frombuffer` over their concatenation: a stream costs one numpy pass per read rather than a
+    decode per frame. `SampleBlock.unpack` accepts and rejects exactly the same payloads."""
+    runs: list[SampleRun] = []
+    bad: list[tuple[bytes, MessageError]] = []
+    i, n = 0, len(payloads)
+    while i < n:
+        p = payloads[i]
+        size, key = len(p), p[4:7]
+        j = i + 1
+        while j < n and len(payloads[j]) == size and payloads[j][4:7] == key:
+            j += 1
+        group, i = payloads[i:j], j
+        if size < SAMPLES_HEADER.size:
+            bad += [(g, MessageError(f"SAMPLES: {size} bytes is shorter than its header")) for g in group]
+            continue
+        step, count, content = key
+        if content == 0 or content & ~_ALL_CONTENT:
+            bad += [(g, MessageError(f"SAMPLES: bad content mask {content:#x}")) for g in group]
+            continue
+        dt = _block_dtype(content, count)
+        if size != dt.itemsize:
+            need = dt.itemsize - SAMPLES_HEADER.size
+            bad += [(g, MessageError(f"SAMPLES: {count} records need {need} bytes, got {size - 7}")) for g in group]
+            continue
+        arr = np.frombuffer(b"".join(group), dtype=dt)
+        runs.append(SampleRun(step, content, count, arr["first_tick"].copy(), arr["records"].reshape(-1)))
+    return runs, bad
+
+
+def encode_sample_frames(first_tick: int, tick_step: int, content: int, per_frame: int, records: np.ndarray,
+                         ) -> list[bytes]:
+    """Whole SAMPLES frames for consecutive records, `per_frame` each, built in one numpy pass: the same bytes
+    as `encode_frame(Event.SAMPLES, 0, SampleBlock(...).pack())` per frame. `records` is (n, itemsize) uint8,
+    n a multiple of per_frame; the first record's tick is `first_tick`, the next ones follow by `tick_step`."""
+    from station.protocol.framing import SYNC
+
+    size = sample_dtype(content).itemsize
+    k = len(records) // per_frame
+    if k == 0:
+        return []
+    length = SAMPLES_HEADER.size + per_frame * size
+    total = length + 8
+    f = np.empty((k, total), dtype=np.uint8)
+    f[:, 0:2] = np.frombuffer(SYNC, dtype=np.uint8)
+    f[:, 2:6] = np.frombuffer(struct.pack("<HBB", length, Event.SAMPLES, 0), dtype=np.uint8)
+    firsts = (first_tick + tick_step * per_frame * np.arange(k, dtype=np.int64)) & 0xFFFFFFFF
+    f[:, 6:10] = firsts.astype("<u4").view(np.uint8).reshape(k, 4)
+    f[:, 10:13] = (tick_step, per_frame, content)
+    f[:, 13 : total - 2] = records[: k * per_frame].reshape(k, per_frame * size)
+    mv = memoryview(f).cast("B")
+    crcs = [binascii.crc_hqx(mv[i * total + 2 : (i + 1) * total - 2], 0xFFFF) for i in range(k)]
+    f[:, total - 2 :] = np.array(crcs, dtype="<u2").view(np.uint8).reshape(k, 2)
+    wire = f.tobytes()
+    return [wire[i * total : (i + 1) * total] for i in range(k)]
 
 
 def pack_u32(value: int) -> bytes:
