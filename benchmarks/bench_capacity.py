@@ -183,7 +183,17 @@ def station_toml(tmp: Path, bays: list[dict], speed: float, queue: Path) -> Path
 
 
 # ---- one measurement -----------------------------------------------------------------------------------
-def run_capacity(n_bays: int, speed: float, log) -> dict:
+def spy(pid: int, out: Path, seconds: float) -> subprocess.Popen | None:
+    """py-spy (if installed in the venv) recording `pid` for `seconds` into `out`, raw format."""
+    exe = Path(sys.executable).with_name("py-spy")
+    if not exe.exists():
+        return None
+    return subprocess.Popen([str(exe), "record", "--pid", str(pid), "--duration", str(int(seconds)), "--rate", "200",
+                             "--format", "raw", "--output", str(out), "--nonblocking"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def run_capacity(n_bays: int, speed: float, log, profile: Path | None = None) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench-capacity-"))
     procs = Procs(tmp)
     try:
@@ -204,6 +214,12 @@ def run_capacity(n_bays: int, speed: float, log) -> dict:
         t_spawn = time.time()
         st = procs.spawn("station", ["station.cli", "serve", "--config", str(cfg)])
         sampler = Sampler(st.pid, sims)
+        spies = []
+        if profile is not None:  # the steady part of the cycle: from 20 s in, for 40 s of simulated time
+            profile.mkdir(parents=True, exist_ok=True)
+            time.sleep(20 / speed)
+            spies = [p for p in (spy(st.pid, profile / "station.txt", 40 / speed),
+                                 spy(sims[0], profile / "sim.txt", 40 / speed)) if p is not None]
         t_serving = None
         timeout = 3 * 95 / speed + 120
         while True:
@@ -221,6 +237,9 @@ def run_capacity(n_bays: int, speed: float, log) -> dict:
                                    f"{procs.log('station')}")
             time.sleep(0.05)
         t_done = time.time()
+        for p in spies:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(30)
         done_mtime = done.stat().st_mtime
         sampler.poll(force=True)
         time.sleep(3.0)  # the station idle, the simulators no longer streaming: both baselines
@@ -381,6 +400,8 @@ def main() -> None:
     p.add_argument("--keep-going", action="store_true", help="run larger bay counts even after a dropped sample")
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--table", action="store_true", help="only print the table of the results file")
+    p.add_argument("--profile", type=Path, help="py-spy the station and the first simulator over 40 s of the "
+                   "cycle into this directory (benchmarks/profile_top.py summarises; adds CPU to both)")
     a = p.parse_args()
     if a.table:
         print(table(json.loads(a.out.read_text())))
@@ -399,7 +420,7 @@ def main() -> None:
             "quiet": None, "waited_s": 0, "load_at_start": [round(x, 2) for x in os.getloadavg()]}
         log(f"{n} bays x {UNITS_PER_BAY} units at speed {a.speed:g}, load {load['load_at_start']}")
         t = time.time()
-        r = run_capacity(n, a.speed, log)
+        r = run_capacity(n, a.speed, log, a.profile)
         load["load_at_end"] = [round(x, 2) for x in os.getloadavg()]
         r["load"], r["measured_at"] = load, time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))
         r["command"] = " ".join(["python -m benchmarks.bench_capacity", *sys.argv[1:]])

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.bench_capacity import ROOT, proc_cpu
+from benchmarks.bench_capacity import ROOT, TICK, proc_cpu
 from fixtures.bay import BaySettings, SimBay
 from station.devices.unit import ALL_CONTENT, UnitDriver
 from station.protocol.messages import TICK_HZ
@@ -37,6 +37,12 @@ def cpu_s() -> float:
 
 def sys_s() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_stime
+
+
+def proc_sys(pid: int) -> float:
+    """System (kernel) CPU seconds of a live process: stime, field 15 of /proc/<pid>/stat."""
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[12]) / TICK
 
 
 async def procedure(speed: float, units: int) -> dict:
@@ -102,13 +108,14 @@ async def streaming(speed: float, units: int, seconds: float, block: bool = True
             profile.mkdir(parents=True, exist_ok=True)
             spies = [_spy(os.getpid(), profile / "station.txt", seconds / speed),
                      _spy(sim.pid, profile / "sim.txt", seconds / speed)]
-        c_st, c_sys, c_sim, t0 = cpu_s(), sys_s(), proc_cpu(sim.pid), time.monotonic()
+        c_st, c_sys, c_sim, s_sim, t0 = cpu_s(), sys_s(), proc_cpu(sim.pid), proc_sys(sim.pid), time.monotonic()
         while min(last[i] - tick0[i] for i in range(units)) < seconds * TICK_HZ:
             _pump(drivers, last, chunks)
             await asyncio.sleep(PUMP_S)
             if time.monotonic() - t0 > 10 * seconds / speed + 30:
                 raise RuntimeError("the stream stalled")
         c_st, c_sys, c_sim, wall = cpu_s() - c_st, sys_s() - c_sys, proc_cpu(sim.pid) - c_sim, time.monotonic() - t0
+        s_sim = proc_sys(sim.pid) - s_sim
         unit_s = sum(last[i] - tick0[i] for i in range(units)) / TICK_HZ
         stats = [d.link_stats() for d in drivers]
         for d in drivers:
@@ -121,6 +128,7 @@ async def streaming(speed: float, units: int, seconds: float, block: bool = True
             "station_cpu_ms_per_unit_s": round(1000 * c_st / unit_s, 2),
             "station_sys_ms_per_unit_s": round(1000 * c_sys / unit_s, 2),  # of which in the kernel
             "sim_cpu_ms_per_unit_s": round(1000 * c_sim / unit_s, 2),
+            "sim_sys_ms_per_unit_s": round(1000 * s_sim / unit_s, 2),
             "sample_gaps": sum(s["sample_gaps"] for s in stats),
             "crc_errors": sum(s["crc_errors"] for s in stats),
             "frames": sum(s["frames"] for s in stats),

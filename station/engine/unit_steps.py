@@ -25,6 +25,7 @@ from station.results import Outcome, first_failure, judge
 log = logging.getLogger(__name__)
 STREAM_CONTENT = Content.RAW | Content.CAL | Content.EULER
 CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for its last samples
+PAGE_TICKS = 50  # unit ticks (0.1 s) of samples per document page at least
 # The unit's attitude filter follows a change of its input with a 0.27 s time constant (docs/simulator.md). A
 # calibration step changes the correction in place, without any motion: the last face of pass 2 installs the
 # gravity matrix, which moves the level angles by the chip's tilt (up to about 2.5°). A verification window must
@@ -37,6 +38,7 @@ class UnitSteps:
     def __init__(self, engine) -> None:
         self.e = engine
         self._pool: ProcessPoolExecutor | None = None
+        self._held_samples: dict[int, list[np.ndarray]] = {}  # per slot: pumped, not yet in a page
 
     def start_analysis_worker(self) -> None:
         self._pool = shared_analysis_pool()
@@ -228,6 +230,7 @@ class UnitSteps:
 
     # ---- cleanup -------------------------------------------------------------------------------------
     async def cleanup(self) -> None:
+        self.flush_samples()  # the pump has stopped: the last samples go to the record now
         await asyncio.gather(*(self._cleanup_one(s) for s in self.e.slots), return_exceptions=True)
 
     async def _cleanup_one(self, slot: UnitSlot) -> None:
@@ -265,8 +268,24 @@ class UnitSteps:
         self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/{topic}", [self.e.now()] * len(events), data))
 
     def emit_samples(self, slot: UnitSlot, samples: np.ndarray) -> None:
+        """Samples to the run's documents in pages of at least PAGE_TICKS of unit time: the recorder's cost
+        is mostly per page, and the pump's 20 ms would make five times as many. `flush_samples` sends the rest."""
         if slot.tick_offset is None:  # put the unit's ticks on the run's clock, once
             slot.tick_offset = self.e.now() - int(samples["tick"][-1]) / TICK_HZ
+        held = self._held_samples.setdefault(slot.slot, [])
+        held.append(samples)
+        if int(samples["tick"][-1]) - int(held[0]["tick"][0]) >= PAGE_TICKS:
+            self._emit_held(slot)
+
+    def flush_samples(self) -> None:
+        for slot in self.e.slots:
+            self._emit_held(slot)
+
+    def _emit_held(self, slot: UnitSlot) -> None:
+        held = self._held_samples.pop(slot.slot, None)
+        if not held:
+            return
+        samples = held[0] if len(held) == 1 else np.concatenate(held)
         t = samples["tick"] / TICK_HZ + slot.tick_offset
         data = {name: samples[name] for name in samples.dtype.names}  # arrays: the recorder takes columns
         self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/samples", t, data))
