@@ -188,8 +188,9 @@ def spy(pid: int, out: Path, seconds: float) -> subprocess.Popen | None:
     exe = Path(sys.executable).with_name("py-spy")
     if not exe.exists():
         return None
+    # --gil: only samples holding the GIL, i.e. Python actually running (not threads asleep in a queue or epoll)
     return subprocess.Popen([str(exe), "record", "--pid", str(pid), "--duration", str(int(seconds)), "--rate", "200",
-                             "--format", "raw", "--output", str(out), "--nonblocking"],
+                             "--gil", "--format", "raw", "--output", str(out), "--nonblocking"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 

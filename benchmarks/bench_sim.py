@@ -76,7 +76,7 @@ def _pump(drivers: list[UnitDriver], last: list[int], chunks: list[list]) -> Non
 def _spy(pid: int, out: Path, seconds: float) -> subprocess.Popen:
     spy = Path(sys.executable).with_name("py-spy")
     return subprocess.Popen([str(spy), "record", "--pid", str(pid), "--duration", str(max(1, int(seconds))),
-                             "--rate", "200", "--format", "raw", "--output", str(out), "--nonblocking"],
+                             "--rate", "200", "--gil", "--format", "raw", "--output", str(out), "--nonblocking"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 

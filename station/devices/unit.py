@@ -350,9 +350,10 @@ class UnitDriver:
     async def _read_loop(self) -> None:
         loop = asyncio.get_running_loop()
         fd = _fileno(self._ser)
+        readable = True  # woken because the port had bytes (not by a timer): an empty read then means trouble
         while True:
             try:
-                data = self._drain()
+                data = self._drain(readable)
             except (serial.SerialException, OSError) as exc:
                 self._port_failed(exc)
                 return
@@ -370,9 +371,9 @@ class UnitDriver:
             if fd is None:
                 await asyncio.sleep(0 if data else POLL_S)
             else:
-                await self._wait_input(loop, fd, len(data))
+                readable = await self._wait_input(loop, fd, len(data))
 
-    async def _wait_input(self, loop: asyncio.AbstractEventLoop, fd: int, got: int) -> None:
+    async def _wait_input(self, loop: asyncio.AbstractEventLoop, fd: int, got: int) -> bool:
         """Sleep until there is something to read. While only a slow stream flows, read it every STREAM_READ_S
         (the engine's pump takes samples no more often than that, and a wake-up per write of the unit cost
         more than the decoding); while an answer is awaited, nothing streams or a read brought much (a pty
@@ -383,10 +384,10 @@ class UnitDriver:
         if not eager and had_data:
             timer = loop.call_later(STREAM_READ_S, _resolve, wake)  # _exchange resolves it early
         else:
-            loop.add_reader(fd, _resolve, wake)
+            loop.add_reader(fd, _resolve, wake, True)
             timer = loop.call_later(STALL_S if self._parser.buffered > 1 else WATCH_S, _resolve, wake)
         try:
-            await wake
+            return bool(await wake)
         finally:
             timer.cancel()
             if eager or not had_data:
@@ -398,7 +399,7 @@ class UnitDriver:
         if self._wake is not None:
             _resolve(self._wake)
 
-    def _drain(self) -> bytes:
+    def _drain(self, readable: bool = True) -> bytes:
         # take all that is there (bounded), so a reader woken rarely still keeps up with a fast stream
         chunks, total = [], 0
         if type(self._ser) is serial.Serial:  # a tty: read its fd directly, without pyserial's select per call
@@ -409,7 +410,7 @@ class UnitDriver:
                 except BlockingIOError:
                     break
                 if not data:  # a tty with VMIN 0 reads empty when idle; pyserial's read tells a device gone
-                    if not chunks and (data := self._ser.read(65536)):
+                    if readable and not chunks and (data := self._ser.read(65536)):
                         chunks.append(data)
                     break
                 chunks.append(data)
@@ -504,9 +505,9 @@ def _fileno(ser: serial.SerialBase) -> int | None:
         return None
 
 
-def _resolve(fut: asyncio.Future) -> None:
+def _resolve(fut: asyncio.Future, value: object = None) -> None:
     if not fut.done():
-        fut.set_result(None)
+        fut.set_result(value)
 
 
 def _decode(cls, frame: Frame):
