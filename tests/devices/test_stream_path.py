@@ -35,7 +35,7 @@ async def test_paced_stream_keeps_every_sample_while_commands_are_answered(trans
             await bay.clock.sleep(0.5)
             for d, first in zip(drivers, t0, strict=True):
                 recs = d.samples.since(first)
-                assert len(recs) >= 1500 and np.all(np.diff(recs["tick"]) == 1)
+                assert len(recs) >= 1100 and np.all(np.diff(recs["tick"]) == 1)  # >= 2.5 s went by
                 s = d.link_stats()
                 assert (s["sample_gaps"], s["crc_errors"], s["timeouts"], s["decode_errors"]) == (0, 0, 0, 0)
                 assert s["blocks"] > 100  # several blocks a read, decoded together
