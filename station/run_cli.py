@@ -49,7 +49,8 @@ async def run_command(args, plan) -> int:
                            args.fixture_id or ("sim-bay" if sim else args.gimbal), __version__)
         observers = [] if args.json else [progress_observer(plan, sys.stderr)]
         wall0 = time.monotonic()
-        result = await _run_with_signals(plan, endpoints, info, data_dir(args), writer, args.speed, observers)
+        result = await _run_with_signals(plan, endpoints, info, data_dir(args), writer, args.speed, observers,
+                                         sim.clock if sim is not None else None)
         wall = time.monotonic() - wall0
     finally:
         if sim is not None:
@@ -98,7 +99,7 @@ async def _start_sim(args):
                              [u["port"] for u in ep["units"]], [u["serial"] for u in ep["units"]])
 
 
-async def _run_with_signals(plan, endpoints, info, data_dir, writer, speed, observers) -> PlateResult:
+async def _run_with_signals(plan, endpoints, info, data_dir, writer, speed, observers, clock=None) -> PlateResult:
     loop = asyncio.get_running_loop()
     holder: dict = {}
     task = asyncio.current_task()
@@ -116,7 +117,7 @@ async def _run_with_signals(plan, endpoints, info, data_dir, writer, speed, obse
         loop.add_signal_handler(sig, on_sigint)
     try:
         return await run_plate(plan, endpoints, info, data_dir, writer, time_scale=speed, observers=observers,
-                               on_engine=lambda e: holder.update(engine=e))
+                               on_engine=lambda e: holder.update(engine=e), clock=clock)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(Exception):

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from station import __version__
+from station.clock import TickClock, WallClock
 from station.devices.gimbal import GimbalDriver
 from station.devices.unit import UnitDriver
 from station.engine.documents import DocumentBus
@@ -46,18 +47,22 @@ def _utc(ts: float) -> dt.datetime:
 
 async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: Path, writer=None,
                     time_scale: float = 1.0, observers: list | None = None,
-                    on_engine=None) -> PlateResult:
+                    on_engine=None, clock=None) -> PlateResult:
     """Run `plan` on one plate. `observers` are callables taking a DocumentBus (e.g. a progress view)
-    and returning a task; `on_engine` receives the engine as soon as it exists (for abort/e-stop)."""
+    and returning a task; `on_engine` receives the engine as soon as it exists (for abort/e-stop).
+    `clock` (station.clock) is the time of the run: a simulated bay's own clock in its process; by default
+    the wall clock, or at `time_scale` > 1 (a separate simulator) the units' tick counters."""
     bus = DocumentBus()
     runs_dir = data_dir / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    gimbal = GimbalDriver(bay.gimbal_url, time_scale=time_scale)
-    slots = [UnitSlot(i, port, UnitDriver(port, time_scale=time_scale),
+    if clock is None:
+        clock = WallClock() if time_scale == 1 else TickClock(time_scale, lambda: _ticks(slots))
+    gimbal = GimbalDriver(bay.gimbal_url, time_scale=time_scale, clock=clock)
+    slots = [UnitSlot(i, port, UnitDriver(port, time_scale=time_scale, clock=clock),
                       expected_serial=(bay.serials[i] if i < len(bay.serials) else None) or None)
              for i, port in enumerate(bay.unit_ports)]
-    engine = Engine(plan, gimbal, slots, info, bus, time_scale)
+    engine = Engine(plan, gimbal, slots, info, bus, time_scale, clock=clock)
     mcap_path = runs_dir / f"{stamp}_{info.bay}_{engine.run_uid[:8]}.mcap"
     # samples as columnar blocks (lossless, cheap) plus every 10th as its own message for Foxglove's plots
     recorder = McapRecorder(mcap_path, sample_blocks=True)
@@ -83,6 +88,10 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
             if slot.serial or slot.expected_serial:
                 result.stored.append(writer.write_run(run_record(plan, info, report, slot, result)))
     return result
+
+
+def _ticks(slots: list[UnitSlot]) -> list[int | None]:
+    return [getattr(s.driver.samples, "last_tick", None) if s.opened else None for s in slots]
 
 
 def run_record(plan: Plan, info: StationInfo, report: RunReport, slot: UnitSlot, result: PlateResult):

@@ -3,9 +3,10 @@
 URL: ``tcp://HOST[:PORT]`` (port 502 by default) or ``rtu:///dev/ttyX?baud=115200&parity=N&bytesize=8&stopbits=1``
 (query optional; those are the defaults). The register map is data (`DriveProfile`), never the fixture's code.
 
-Time: move timeouts, poll intervals and reported durations are in *drive* seconds; the driver waits
-``drive_s / time_scale`` wall seconds, so a simulator running `time_scale` times faster than real time is
-polled proportionally faster. ``timeout_s`` (one request's answer) is wall-clock: links do not speed up.
+Time: move timeouts, poll intervals and reported durations are in *drive* seconds, on the driver's `clock`
+(station.clock: the wall clock on hardware, a simulated bay's own time in its process; ``time_scale`` makes a
+wall clock that runs that much faster). Every request is held on the clock (a simulated world stands still
+while it is in flight). ``timeout_s`` (one request's answer) is wall-clock: links do not speed up.
 
 Link: every request runs under the link's lock (one per TCP connection, one per serial bus: drivers opening
 the same serial port share the port and its lock, RTU having no transaction id). A request that fails on the
@@ -25,6 +26,8 @@ from urllib.parse import parse_qs, urlsplit
 
 from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusIOException
+
+from station import clock as clk
 
 from .gimbal_profile import (
     DEFAULT_PROFILE,
@@ -162,9 +165,9 @@ class MoveStatus:
         self._driver, self._loop = driver, asyncio.get_running_loop()
         # elapsed_s counts from before the first START; the deadline from the last START's answer, so a slow
         # request (or a stalled process, many simulated seconds at 20×) does not eat the motion's margin.
-        now = self._loop.time()
+        now = driver.clock.now()
         self._t0, self._t1 = now if t0 is None else t0, None
-        self._deadline = now + timeout_s / driver.time_scale
+        self._deadline = now + timeout_s
         self._stop_reason: GimbalError | None = None
         self._wake = asyncio.Event()
         self._callbacks: list[Callable[[MoveStatus], None]] = []
@@ -173,7 +176,7 @@ class MoveStatus:
     @property
     def elapsed_s(self) -> float:
         """Drive seconds since START (until done)."""
-        return ((self._t1 or self._loop.time()) - self._t0) * self._driver.time_scale
+        return (self._driver.clock.now() if self._t1 is None else self._t1) - self._t0
 
     async def wait(self) -> GimbalStatus:
         await asyncio.shield(self._task)  # a cancelled waiter leaves the move watched
@@ -198,7 +201,7 @@ class MoveStatus:
         d = self._driver
         try:
             while True:
-                polled_at = self._loop.time()  # judge the deadline by when the status was asked for
+                polled_at = d.clock.now()  # judge the deadline by when the status was asked for
                 sts = {a: await d.read_axis(a) for a in self.targets}
                 self.last = GimbalStatus(sts)
                 if self._stop_reason is not None:
@@ -215,14 +218,14 @@ class MoveStatus:
                     raise MoveTimeout(f"move to {self.targets} not done after {self.elapsed_s:.3f} s "
                                       f"(timeout {self.timeout_s:.3f} s): {sts}")
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), d.poll_s / d.time_scale)
+                    await clk.wait_for(d.clock, self._wake.wait(), d.poll_s)
         except Exception as exc:
             self.exception = exc
             if isinstance(exc, GimbalFault | MoveTimeout | PositionError):
                 log.warning("gimbal move failed (%s): stopping %s", exc, list(self.targets))
                 await d.stop_quietly(self.targets)  # a pair must not go on with one axis faulted
         finally:
-            self._t1 = self._loop.time()
+            self._t1 = d.clock.now()
             self.done, self.success = True, self.exception is None
             d._moves.discard(self)
             for fn in self._callbacks:
@@ -254,10 +257,12 @@ class GimbalDriver:
     """The gimbal's drive pair. Axis names and unit ids come from the profile (outer = 1, inner = 2)."""
 
     def __init__(self, url: str, profile: DriveProfile = DEFAULT_PROFILE, timeout_s: float = 1.0, retries: int = 2,
-                 time_scale: float = 1.0, poll_s: float = 0.05, margin_s: float = 1.0) -> None:
+                 time_scale: float = 1.0, poll_s: float = 0.05, margin_s: float = 1.0,
+                 clock: clk.Clock | None = None) -> None:
         if time_scale <= 0:
             raise ValueError("time_scale must be > 0")
         self.url, self.profile, self.timeout_s, self.retries = url, profile, timeout_s, retries
+        self.clock = clock if clock is not None else clk.WallClock(time_scale)
         self.time_scale, self.poll_s, self.margin_s = time_scale, poll_s, margin_s
         self.axes = tuple(profile.units)
         _parse_url(url)  # fail early on a bad URL
@@ -313,7 +318,8 @@ class GimbalDriver:
     async def _call(self, method: str, *args, **kw):
         if self._link is None:
             raise GimbalLinkError(f"{self.url}: not connected")
-        return await self._link.call(method, *args, **kw)
+        with clk.hold(self.clock):  # a request takes no simulated time
+            return await self._link.call(method, *args, **kw)
 
     def _unit(self, axis: str) -> int:
         try:
@@ -418,7 +424,7 @@ class GimbalDriver:
         timeout = self._timeout(sts, goals, velocity, accel, decel) if timeout_s is None else timeout_s
         self._interrupt(tuple(goals), "superseded by a new move")
         started: list[str] = []
-        t0 = asyncio.get_running_loop().time()  # before the first START: elapsed_s never undercounts
+        t0 = self.clock.now()  # before the first START: elapsed_s never undercounts
         try:
             for a, goal in goals.items():
                 self._goals[a] = goal
@@ -472,4 +478,4 @@ class GimbalDriver:
                 if ax.faulted:
                     raise GimbalFault.from_status(ax)
             yield st
-            await asyncio.sleep(interval_s / self.time_scale)
+            await self.clock.sleep(interval_s)

@@ -3,13 +3,16 @@
 A reader task polls the port without blocking, feeds the shared codec, matches answers to commands by
 sequence number, keeps SAMPLES in a StreamBuffer and watches the link. Commands are serialised; only those
 whose repetition is harmless are retried blindly, the others are checked against the unit's state first
-(docs/protocol.md section 9). All timeouts are in the unit's time and divided by `time_scale`."""
+(docs/protocol.md section 9). All timeouts are in the unit's time, on the driver's `clock` (station.clock: the
+wall clock on hardware, a simulated bay's own time, or a wall clock `time_scale` times faster), and never
+shorter than `min_wall_s` wall seconds: a busy event loop answers late, whatever the clock."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import logging
+import time
 from collections import Counter, deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import NoReturn
@@ -17,6 +20,7 @@ from typing import NoReturn
 import numpy as np
 import serial
 
+from station import clock as clk
 from station.devices.stream_buffer import StreamBuffer
 from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, Frame, FrameParser, encode_frame
 from station.protocol.messages import (
@@ -85,10 +89,12 @@ class UnitDriver:
     def __init__(self, port: str, *, timeout_s: float = 0.3, retries: int = 2, time_scale: float = 1.0,
                  link_timeout_s: float = 1.0, boot_timeout_s: float = 2.0, buffer_s: float = 600.0,
                  baudrate: int = 921600, on_link_change: Callable[[bool, str], None] | None = None,
-                 min_wall_s: float = MIN_WALL_S, link_min_wall_s: float = LINK_MIN_WALL_S) -> None:
+                 min_wall_s: float = MIN_WALL_S, link_min_wall_s: float = LINK_MIN_WALL_S,
+                 clock: clk.Clock | None = None) -> None:
         if time_scale <= 0:
             raise ValueError("time_scale must be > 0")
         self.port, self.retries, self.time_scale, self.baudrate = port, retries, time_scale, baudrate
+        self.clock = clock if clock is not None else clk.WallClock(time_scale)
         self.timeout_s, self.link_timeout_s, self.boot_timeout_s = timeout_s, link_timeout_s, boot_timeout_s
         self.on_link_change = on_link_change
         self.on_frame: Callable[[str, int, int, bytes], None] | None = None  # every command and answer, for the record
@@ -113,6 +119,7 @@ class UnitDriver:
         self._link_ok = False
         self._failed = False
         self._last_rx = self._last_frame = 0.0
+        self._seen_frame, self._frame_clock = 0.0, 0.0  # _last_frame as last seen, and the clock's time then
         self._stats: Counter[str] = Counter()
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
@@ -223,7 +230,7 @@ class UnitDriver:
                     self._check(Cmd.REBOOT, frame)
                     self.streaming = False
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._boot.wait(), self._wall(self.boot_timeout_s))
+                    await clk.wait_for(self.clock, self._boot.wait(), self.boot_timeout_s, self.min_wall_s)
                 if self.boots > boots:
                     return self.last_boot
                 if frame is not None:
@@ -274,21 +281,19 @@ class UnitDriver:
         # the event is worth waiting for (it names the capture's samples; STATUS cannot): on a busy machine a
         # fast simulation delivers it late, so allow the link's patience on top of the capture's own time
         with contextlib.suppress(TimeoutError):
-            return await asyncio.wait_for(self._results.get(), self._wall(wait) + self.link_min_wall_s)
+            return await clk.wait_for(self.clock, self._results.get(), wait + self.link_min_wall_s,
+                                      self.min_wall_s + self.link_min_wall_s)
         log.warning("%s: no CAL_RESULT event; asking STATUS", self.port)
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self._wall(CAPTURE_S + 1.0)
-        while loop.time() < deadline:
+        deadline = self.clock.now() + CAPTURE_S + 1.0
+        wall_deadline = time.monotonic() + self.min_wall_s
+        while not clk.deadline_passed(self.clock, deadline, wall_deadline):
             st = await self.status()
             if st.last_result != CalResult.PENDING and not st.flags & StatusFlag.BUSY:
                 return self._result_now() or _from_status(before, st)
-            await asyncio.sleep(self._wall(0.1))
+            await clk.sleep(self.clock, 0.1, self.min_wall_s)
         raise UnitTimeout("CALIBRATE: capture did not finish")
 
     # ---- internals ---------------------------------------------------------------------------------------
-    def _wall(self, unit_s: float) -> float:
-        return max(self.min_wall_s, unit_s / self.time_scale)
-
     def _result_now(self) -> CalResultEvent | None:
         return None if self._results.empty() else self._results.get_nowait()
 
@@ -320,7 +325,8 @@ class UnitDriver:
             except (serial.SerialException, OSError) as exc:
                 self._port_failed(exc)
                 raise UnitLinkLost(f"{self.port}: write failed: {exc}") from exc
-            return await asyncio.wait_for(fut, self._wall(self.timeout_s))
+            with clk.hold(self.clock):  # an exchange takes no simulated time
+                return await clk.wait_for(self.clock, fut, self.timeout_s, self.min_wall_s)
         except TimeoutError:
             self._stats["timeouts"] += 1
             return None
@@ -356,8 +362,11 @@ class UnitDriver:
                 self._deliver(self._parser.feed(data), now)
             elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
                 self._unstick(now)
-            silent = max(self.link_min_wall_s, self.link_timeout_s / self.time_scale)
-            if self.streaming and self._link_ok and now - self._last_frame > silent:
+            if self._last_frame != self._seen_frame:
+                self._seen_frame, self._frame_clock = self._last_frame, self.clock.now()
+            # silent on the clock (a simulated bay's time: a slow host is not a silent unit) and in wall time
+            if self.streaming and self._link_ok and now - self._last_frame > self.link_min_wall_s and \
+                    self.clock.now() - self._frame_clock > self.link_timeout_s:
                 self._set_link(False, "stream silent")
             await asyncio.sleep(0 if data else POLL_S)
 

@@ -11,6 +11,7 @@ import logging
 import time
 from dataclasses import dataclass
 
+from station.clock import Clock, WallClock
 from station.devices.gimbal_profile import GimbalError, GimbalFault, MoveTimeout
 from station.engine import documents as docs
 from station.engine.control import Interrupter, RunInterrupted
@@ -52,21 +53,21 @@ class RunReport:
     slots: list[UnitSlot]
     started: float
     ended: float
-    sim_seconds: float  # the run's duration on the station's (possibly scaled) clock
+    sim_seconds: float  # the run's duration on the station's clock (a simulated bay's: simulated seconds)
 
 
 class Engine:
     def __init__(self, plan: Plan, gimbal, slots: list[UnitSlot], info: StationInfo | None = None,
-                 bus: docs.DocumentBus | None = None, time_scale: float = 1.0) -> None:
+                 bus: docs.DocumentBus | None = None, time_scale: float = 1.0, clock: Clock | None = None) -> None:
         self.plan, self.gimbal, self.slots = plan, gimbal, slots
         self.info = info or StationInfo()
         self.bus = bus or docs.DocumentBus()
-        self.time_scale = time_scale
+        self.clock = clock if clock is not None else WallClock(time_scale)
         self.sm = StateMachine(self._state_changed)
         self.interrupter = Interrupter()
         self.run_uid = docs.new_uid()
         self.step_index = -1
-        self._t0 = time.monotonic()
+        self._t0 = self.clock.now()
         self._resume = asyncio.Event()
         self._resume.set()
         self._stop_requested = False
@@ -78,11 +79,11 @@ class Engine:
 
     # ---- control, from the operator, the API or a monitor ------------------------------------------
     def now(self) -> float:
-        """Seconds since the run started, on the fixture's clock (wall seconds × time scale)."""
-        return (time.monotonic() - self._t0) * self.time_scale
+        """Seconds since the run started, on the station's clock (a simulated bay's own time)."""
+        return self.clock.now() - self._t0
 
     async def sleep(self, seconds: float) -> None:
-        await asyncio.sleep(max(0.0, seconds) / self.time_scale)
+        await self.clock.sleep(max(0.0, seconds))
 
     def pause(self) -> None:
         if self.sm.can("pause"):
@@ -132,7 +133,7 @@ class Engine:
     # ---- the run -------------------------------------------------------------------------------------
     async def run(self) -> RunReport:
         started = time.time()
-        self._t0 = time.monotonic()
+        self._t0 = self.clock.now()
         self._emit_start()
         self.sm.fire("start")
         exit_status, reason = "success", "completed"

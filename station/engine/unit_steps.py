@@ -16,6 +16,7 @@ import numpy as np
 
 from station import analysis
 from station import mcap_recorder as layout
+from station.clock import deadline_passed, hold
 from station.engine import documents as docs
 from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
@@ -31,6 +32,7 @@ CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for
 # not open before the filter has caught up: 1.5 s (5.6 τ) leaves 0.4 % of the step at the window's start, i.e.
 # below 0.002° in its 2 s mean, where a window opened at once would carry about 12 % of it.
 FILTER_SETTLE_S = 1.5
+ANALYSIS_HOLD_WALL_S = 120.0  # a simulated world waits this long at most for one unit's analysis
 
 
 class UnitSteps:
@@ -151,11 +153,11 @@ class UnitSteps:
             self._emit(slot, "windows", [_window_dict(w)])
 
     async def _wait_for_ticks(self, targets: dict[int, int]) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + CAPTURE_WAIT_S / self.e.time_scale + 0.5
+        # on the station's clock (a simulated bay's own time), and never under half a wall second
+        deadline, wall_deadline = self.e.clock.now() + CAPTURE_WAIT_S, time.monotonic() + 0.5
         from station.engine.monitors import pump_once
 
-        while loop.time() < deadline:
+        while not deadline_passed(self.e.clock, deadline, wall_deadline):
             pump_once(self.e)
             if all(s.last_tick >= targets.get(s.slot, -1) for s in self.active):
                 return
@@ -174,15 +176,19 @@ class UnitSteps:
         t0 = time.monotonic()
         args = (rec, self.e.plan.limits, self.e.plan.settings)
         result = None
-        if self._pool is not None:
-            try:
-                result = await asyncio.get_running_loop().run_in_executor(self._pool, analysis.analyze_unit, *args)
-            except BrokenProcessPool as exc:  # e.g. a caller's script without a __main__ guard: use a thread
-                log.warning("analysis worker unusable (%s); analysing in a thread", exc)
-                _discard_shared_pool(self._pool)
-                self._pool = None
-        if result is None:
-            result = await asyncio.to_thread(analysis.analyze_unit, *args)
+        # the host's computing takes no simulated time: a simulated world waits for it (so --speed never
+        # changes the cycle); a wall clock ignores the hold
+        with hold(self.e.clock, max_wall_s=ANALYSIS_HOLD_WALL_S):
+            if self._pool is not None:
+                try:
+                    loop = asyncio.get_running_loop()
+                    result = await loop.run_in_executor(self._pool, analysis.analyze_unit, *args)
+                except BrokenProcessPool as exc:  # e.g. a caller's script without a __main__ guard: use a thread
+                    log.warning("analysis worker unusable (%s); analysing in a thread", exc)
+                    _discard_shared_pool(self._pool)
+                    self._pool = None
+            if result is None:
+                result = await asyncio.to_thread(analysis.analyze_unit, *args)
         log.info("unit %s analysed in %.2f s", slot.name, time.monotonic() - t0)
         slot.parameters, slot.notes = list(result.parameters), list(result.notes)
         slot.measurements = [m for m in result.measurements if m.name != "readback.match"]

@@ -159,7 +159,8 @@ class BayController:
             endpoints = await self._load()
             self._set_state("running")
             result = await run_plate(plan, endpoints, info, ctx.data_dir, ctx.writer, time_scale=ctx.speed,
-                                     observers=[self._observer], on_engine=self._on_engine)
+                                     observers=[self._observer], on_engine=self._on_engine,
+                                     clock=self.sim.clock if self.sim is not None else None)
             ctx.journal.end(self.name)  # the records are stored (or queued for the central store)
             self._finished(result)
         except Exception as exc:

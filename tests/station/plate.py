@@ -47,5 +47,5 @@ async def run_sim_plate(tmp_path: Path, units: int, speed: float, seed: int = 1,
                                  [u["serial"] for u in ep["units"]])
         obs = [o(bay) if callable(o) and getattr(o, "wants_bay", False) else o for o in observers or []]
         result = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, writer,
-                                 time_scale=speed, observers=obs)
+                                 time_scale=speed, observers=obs, clock=bay.clock)
         return result, bay

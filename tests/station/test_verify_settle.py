@@ -52,7 +52,8 @@ async def test_level_verification_waits_for_the_filter_after_the_last_calibratio
         ep = bay.endpoints()
         endpoints = BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", [u["port"] for u in ep["units"]],
                                  SERIALS)
-        result = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, time_scale=SPEED)
+        result = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, time_scale=SPEED,
+                                  clock=bay.clock)
     run = read_run(result.mcap_path)
     for slot in result.report.slots:
         rec = unit_recording(run, slot.serial)
