@@ -20,7 +20,7 @@ DEMO_USERS = {"admin": "admin", "olga": "operator", "tom": "technician", "quinn"
 
 def add_demo_parser(sub) -> None:
     d = sub.add_parser("demo", help="a simulated bay, the station and the dashboard, calibrating without end")
-    d.add_argument("--speed", type=float, default=5.0, help="simulated time per wall second (1 = real time)")
+    d.add_argument("--speed", type=float, default=5.0, help="at most this much simulated time per wall second (1 = real time)")
     d.add_argument("--host", default="127.0.0.1")
     d.add_argument("--port", type=int, default=8080)
     d.add_argument("--data-dir", default="var/demo")
@@ -148,7 +148,7 @@ async def _feed(queue, service, units: int, rest_s: float) -> None:
 
 
 def _print_banner(url: str, creds: dict[str, str], args) -> None:
-    lines = [f"NT-ARS calibration demo: dashboard on {url}  (speed {args.speed:g}x, Ctrl-C to stop)",
+    lines = [f"NT-ARS calibration demo: dashboard on {url}  (speed up to {args.speed:g}x, Ctrl-C to stop)",
              "log in as:"]
     lines += [f"  {name:<6} {DEMO_USERS[name]:<11} password {pw}" for name, pw in creds.items()]
     print("\n".join(lines), flush=True)

@@ -1,0 +1,75 @@
+"""`--speed` never changes a result: the in-process world is the station's clock, so the cycle and the
+stored parameters are the same at any speed and on a loaded host; only the wall time differs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from mcap.reader import make_reader
+
+from station.recipes.compiler import compile_recipe
+from station.recipes.predict import predict
+from station.results import Outcome
+from tests.station.plate import STANDARD, run_sim_plate
+
+pytestmark = pytest.mark.timeout(900)
+SEED = 9127
+PREDICTED_S = predict(compile_recipe(STANDARD)[0]).total
+
+
+def parameters(result) -> dict[str, tuple[float, float | None]]:
+    (slot,) = result.report.slots
+    assert slot.outcome == Outcome.PASS, (slot.failure_code, slot.failure_message)
+    return {f"{p.source}:{p.name}": (p.value, p.sigma) for p in slot.parameters}
+
+
+def assert_cycle_as_predicted(report) -> None:
+    assert abs(report.sim_seconds - PREDICTED_S) <= 0.03 * PREDICTED_S, (report.sim_seconds, PREDICTED_S)
+
+
+async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_path):
+    runs = {}
+    for speed in (20.0, 5.0, 1.0):  # speed 1 takes the plan's 90 s of wall time, or more on a loaded host
+        result, _ = await run_sim_plate(tmp_path / f"x{speed:g}", 1, speed, seed=SEED)
+        assert_cycle_as_predicted(result.report)
+        runs[speed] = (parameters(result), result.report.sim_seconds)
+    ref, ref_cycle = runs[1.0]
+    assert ref
+    for speed in (5.0, 20.0):
+        params, cycle = runs[speed]
+        assert params.keys() == ref.keys()
+        assert abs(cycle - ref_cycle) <= 0.03 * ref_cycle
+        for name, (value, _) in ref.items():
+            # the unit reports no σ: the host's estimate of the same parameter has it
+            sigma = ref.get(f"host:{name.split(':', 1)[1]}", (0.0, None))[1]
+            assert sigma, name
+            # the captures start a few ticks apart, so the same noise is not quite the same samples
+            assert abs(params[name][0] - value) <= sigma, (speed, name, value, params[name][0], sigma)
+
+
+async def test_a_plate_of_8_at_speed_20_passes_in_the_predicted_cycle_with_simulated_log_times(tmp_path):
+    result, _ = await run_sim_plate(tmp_path, 8, 20.0, seed=SEED)
+    rep = result.report
+    assert [s.outcome for s in rep.slots] == [Outcome.PASS] * 8, [(s.failure_code, s.failure_message)
+                                                                  for s in rep.slots]
+    assert_cycle_as_predicted(rep)
+    with open(result.mcap_path, "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    span = (max(times) - min(times)) / 1e9
+    assert abs(span - rep.sim_seconds) < 2.0, (span, rep.sim_seconds)  # simulated seconds, not wall
+
+
+async def test_busy_loops_on_every_core_slow_the_run_but_not_its_cycle(tmp_path):
+    hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(2)]
+    try:
+        result, _ = await run_sim_plate(tmp_path, 2, 20.0, seed=SEED)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait(timeout=10)
+    rep = result.report
+    assert [s.outcome for s in rep.slots] == [Outcome.PASS] * 2, [(s.failure_code, s.failure_message)
+                                                                  for s in rep.slots]
+    assert_cycle_as_predicted(rep)
