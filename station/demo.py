@@ -20,7 +20,7 @@ DEMO_USERS = {"admin": "admin", "olga": "operator", "tom": "technician", "quinn"
 
 def add_demo_parser(sub) -> None:
     d = sub.add_parser("demo", help="a simulated bay, the station and the dashboard, calibrating without end")
-    d.add_argument("--speed", type=float, default=5.0, help="at most this much simulated time per wall second (1 = real time)")
+    d.add_argument("--speed", type=float, default=5.0, help="simulated seconds per wall second at most (1 = real time)")
     d.add_argument("--host", default="127.0.0.1")
     d.add_argument("--port", type=int, default=8080)
     d.add_argument("--data-dir", default="var/demo")
