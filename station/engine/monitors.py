@@ -9,8 +9,8 @@ import logging
 from station.results import Outcome
 
 log = logging.getLogger(__name__)
-PUMP_WALL_S = 0.02
-GIMBAL_POLL_S = 0.1  # on the fixture's clock
+PUMP_WALL_S = 0.02  # wall time: it only moves what the readers took, and a stalled world waits for them
+GIMBAL_POLL_S = 0.1  # on the station's clock (a simulated bay's own time)
 
 
 async def stream_pump(engine) -> None:

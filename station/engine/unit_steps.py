@@ -161,7 +161,9 @@ class UnitSteps:
             pump_once(self.e)
             if all(s.last_tick >= targets.get(s.slot, -1) for s in self.active):
                 return
-            await asyncio.sleep(0.01)
+            # on the clock: a simulated world stops right there and lets the samples in hand arrive, where a
+            # wall-clock poll would let it run on by the host's speed
+            await self.e.clock.sleep(0.01)
         for s in self.active:
             if s.last_tick < targets.get(s.slot, -1):
                 s.fail(Outcome.ERROR, "STREAM_STALLED", f"slot {s.slot + 1}: samples stopped arriving")

@@ -3,8 +3,11 @@ stored parameters are the same at any speed and on a loaded host; only the wall 
 
 from __future__ import annotations
 
+import asyncio
+import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
@@ -13,6 +16,7 @@ from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
 from station.results import Outcome
 from tests.station.plate import STANDARD, run_sim_plate
+from tests.station.test_cli import station
 
 pytestmark = pytest.mark.timeout(900)
 SEED = 9127
@@ -73,3 +77,23 @@ async def test_busy_loops_on_every_core_slow_the_run_but_not_its_cycle(tmp_path)
     assert [s.outcome for s in rep.slots] == [Outcome.PASS] * 2, [(s.failure_code, s.failure_message)
                                                                   for s in rep.slots]
     assert_cycle_as_predicted(rep)
+
+
+async def test_against_a_separate_simulator_the_cycle_is_in_the_units_time(tmp_path):
+    """station-sim in its own process: the station times its waits by the units' tick counters."""
+    sim = await asyncio.create_subprocess_exec(str(Path(sys.executable).with_name("station-sim")), "--units", "1",
+                                               "--speed", "20", "--seed", str(SEED), "--modbus-port", "0",
+                                               stdout=asyncio.subprocess.PIPE)
+    try:
+        ep = json.loads(await asyncio.wait_for(sim.stdout.readline(), 60))
+        rc, out, err = await station("run", "--recipe", str(STANDARD), "--gimbal",
+                                     f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", ep["units"][0]["port"],
+                                     "--speed", "20", "--json", "--no-records", "--data-dir", str(tmp_path),
+                                     timeout=600)
+    finally:
+        sim.terminate()
+        await sim.wait()
+    assert rc == 0, err
+    res = json.loads(out)
+    assert res["units"][0]["outcome"] == "PASS", res["units"][0]
+    assert abs(res["cycle_time_s"] - PREDICTED_S) <= 0.03 * PREDICTED_S, res["cycle_time_s"]
