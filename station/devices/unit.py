@@ -128,8 +128,9 @@ class UnitDriver:
             return self
         await self.close()  # a failed port: start afresh
         try:
-            self._ser = await asyncio.to_thread(serial.serial_for_url, self.port, baudrate=self.baudrate,
-                                                timeout=0, write_timeout=1.0)
+            with clk.hold(self.clock):  # opening a port takes no simulated time, however slow the host
+                self._ser = await asyncio.to_thread(serial.serial_for_url, self.port, baudrate=self.baudrate,
+                                                    timeout=0, write_timeout=1.0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise UnitLinkLost(f"cannot open {self.port}: {exc}") from exc
         self._failed = False
