@@ -59,7 +59,7 @@ class TickClock:
     """A separate simulator's time, from its units' tick counters: while samples arrive, the clock is the
     newest tick (each unit's count put on the clock when first seen, or when it starts again from 0), running
     ahead of it by at most `lead_s`. With no fresh sample for `stale_wall_s` (before the streams start, after
-    they stop, a dead link) it runs on at `scale` × wall time, so timeouts still expire."""
+    they stop, a dead link, a simulator starved of CPU) it runs on in real time, so timeouts still expire."""
 
     def __init__(self, scale: float, ticks: Callable[[], Iterable[int | None]], lead_s: float = 0.25,
                  stale_wall_s: float = 0.5) -> None:
@@ -83,9 +83,12 @@ class TickClock:
     def now(self) -> float:
         wall = time.monotonic()
         self._observe(wall)
-        ahead = (wall - self._base_wall) * self.scale
-        if wall - self._base_wall < self.stale_wall_s:
-            ahead = min(ahead, self.lead_s)
+        since = wall - self._base_wall
+        # fresh ticks: at most lead_s past the newest; stale: on at real time (a starved simulator is not a
+        # fast one; a dead link still times out, by the drivers' wall-clock floors at the latest)
+        ahead = min(since * self.scale, self.lead_s)
+        if since >= self.stale_wall_s:
+            ahead += since - self.stale_wall_s
         self._t = max(self._t, self._base + ahead)
         return self._t
 

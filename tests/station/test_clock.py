@@ -44,11 +44,11 @@ async def test_the_tick_clock_follows_the_units_ticks_and_runs_on_when_they_stop
     ticks[:] = [2 * TICK_HZ, 5000 + TICK_HZ]  # and its new count moves the clock on from there
     assert c.now() == pytest.approx(before + 2.0, abs=0.26)
     before = c.now()
-    await asyncio.sleep(0.5)  # no new tick for longer than stale_wall_s: the clock runs on at 20x
-    assert c.now() > before + 3.0
+    await asyncio.sleep(0.8)  # no new tick for longer than stale_wall_s: the clock runs on in real time
+    assert before + 0.25 + 0.45 < c.now() < before + 0.25 + 1.5  # not at 20x (16 s)
     t1 = c.now()
-    await c.sleep(1.0)  # 1 s at 20x, stale: about 0.05 s wall
-    assert c.now() >= t1 + 1.0
+    await c.sleep(0.2)
+    assert c.now() >= t1 + 0.2
 
 
 @pytest.fixture
