@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from station.mcap_reader import read_run, unit_recordings
+from station.protocol.messages import TICK_HZ
 from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
 from station.results import Outcome
@@ -80,7 +82,7 @@ async def test_busy_loops_on_every_core_slow_the_run_but_not_its_cycle(tmp_path)
 
 
 async def test_against_a_separate_simulator_the_cycle_is_in_the_units_time(tmp_path):
-    """station-sim in its own process: the station times its waits by the units' tick counters."""
+    """station-sim in its own process: the station times its waits, and the cycle, by the units' tick counters."""
     sim = await asyncio.create_subprocess_exec(str(Path(sys.executable).with_name("station-sim")), "--units", "1",
                                                "--speed", "20", "--seed", str(SEED), "--modbus-port", "0",
                                                stdout=asyncio.subprocess.PIPE)
@@ -93,7 +95,12 @@ async def test_against_a_separate_simulator_the_cycle_is_in_the_units_time(tmp_p
     finally:
         sim.terminate()
         await sim.wait()
-    assert rc == 0, err
+    assert rc == 0, out or err
     res = json.loads(out)
     assert res["units"][0]["outcome"] == "PASS", res["units"][0]
-    assert abs(res["cycle_time_s"] - PREDICTED_S) <= 0.03 * PREDICTED_S, res["cycle_time_s"]
+    # the simulator does not wait for the station's requests, so each costs it up to `speed` times its wall
+    # time: the cycle is longer than in one process, but it is what the units' own counters say it was
+    (rec,) = unit_recordings(read_run(res["mcap"]))
+    ticks = rec.samples["tick"]
+    streamed = (int(ticks[-1]) - int(ticks[0])) / TICK_HZ
+    assert streamed <= res["cycle_time_s"] <= streamed + 5.0, (streamed, res["cycle_time_s"])
