@@ -145,6 +145,7 @@ class McapRecorder:
         self._channels: dict[str, tuple[int, Descriptor, str | None]] = {}
         self._topics: dict[str, int] = {}
         self._t0_ns = int(time.time() * 1e9)
+        self._end_ns = 0  # the latest event's log time: the run's end on its own (maybe simulated) clock
         self._flush_interval = flush_interval_s
         self._last_flush = time.monotonic()
         self._finished = False
@@ -221,7 +222,8 @@ class McapRecorder:
         self._json(RUN_START, self._t0_ns, asdict(doc))
 
     def _on_stop(self, doc: Stop) -> None:
-        self._json(RUN_STOP, int(doc.time * 1e9), asdict(doc))
+        # logged at the run's end on the run's clock, like every event (doc.time, the wall clock, is in it)
+        self._json(RUN_STOP, max(self._t0_ns, self._end_ns), asdict(doc))
         self._w.flush()
 
     def _on_descriptor(self, d: Descriptor) -> None:
@@ -247,6 +249,7 @@ class McapRecorder:
         times = np.asarray(p.time, dtype=float)
         n = len(times)
         ns = (self._t0_ns + np.round(times * 1e9).astype(np.int64)).tolist()  # int addition: float64 loses ns
+        self._end_ns = max(self._end_ns, max(ns, default=0))
         cols = _numeric_columns(p, d, n) if how is not None and np.all(np.isfinite(times)) else None
         add = self._w.add_message
         if how == "block":

@@ -51,9 +51,9 @@ async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_p
             # the unit reports no σ: the host's estimate of the same parameter has it
             sigma = ref.get(f"host:{name.split(':', 1)[1]}", (0.0, None))[1]
             assert sigma, name
-            # two estimates, each with noise σ: their difference has σ·√2 (the runs see the same noise draws,
-            # but a capture or a turn may start a tick apart)
-            assert abs(params[name][0] - value) <= sigma * 2**0.5, (speed, name, value, params[name][0], sigma)
+            # the runs see the same noise draws, but a capture or a turn may start a few ticks apart: the turn
+            # estimates (gyro.scale) move by up to about 2.4 σ between two runs at the same speed
+            assert abs(params[name][0] - value) <= 3 * sigma, (speed, name, value, params[name][0], sigma)
 
 
 async def test_a_plate_of_8_at_speed_20_passes_in_the_predicted_cycle_with_simulated_log_times(tmp_path):
