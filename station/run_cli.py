@@ -75,7 +75,8 @@ async def run_command(args, plan) -> int:
                 return EXIT_USAGE
             observers = [ctl.observer] + ([] if args.json else [progress_observer(plan, sys.stderr)])
             wall0 = time.monotonic()
-            result = await ctl.run(plan, endpoints, info, data_dir(args), writer, args.speed, observers)
+            result = await ctl.run(plan, endpoints, info, data_dir(args), writer, args.speed, observers,
+                                  sim.clock if sim is not None else None)
             wall = time.monotonic() - wall0
     finally:
         if sim is not None:
@@ -189,10 +190,10 @@ class _Control:
                 break
         bus.unsubscribe(sub)  # the samples that follow are not the journal's business
 
-    async def run(self, plan, endpoints, info, data_dir, writer, speed, observers) -> PlateResult:
+    async def run(self, plan, endpoints, info, data_dir, writer, speed, observers, clock=None) -> PlateResult:
         try:
             result = await run_plate(plan, endpoints, info, data_dir, writer, time_scale=speed,
-                                     observers=observers, on_engine=self.on_engine)
+                                     observers=observers, on_engine=self.on_engine, clock=clock)
         except BaseException:
             if not self.started:
                 self.journal.end(self.bay)  # nothing moved and no unit was touched: no attempt to record
