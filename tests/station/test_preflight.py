@@ -20,7 +20,7 @@ from pyModbusTCP.client import ModbusClient
 from db.store import RecordStore
 from fixtures.bay import BaySettings, SimBay
 from station.analyze_cmd import analyze_command
-from station.devices.port_lock import PortInUse, PortLock
+from station.devices.port_lock import PortLock
 from station.engine.runner import StationInfo
 from station.mcap_reader import read_run
 from station.recipes.compiler import compile_recipe
@@ -47,7 +47,7 @@ def steps_run(path) -> list:
     return read_run(path).events("steps")
 
 
-async def _plate(tmp_path, bay, ports, serials, speed=20, recipe=STANDARD, writer=None):
+async def _plate(tmp_path, bay, ports, serials, speed=10, recipe=STANDARD, writer=None):
     plan, _ = compile_recipe(recipe)
     ep = bay.endpoints()
     return await run_plate(plan, BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", ports, serials),
@@ -56,7 +56,7 @@ async def _plate(tmp_path, bay, ports, serials, speed=20, recipe=STANDARD, write
 
 @pytest.mark.parametrize("how", ["missing", "locked", "flocked"])
 async def test_a_port_that_cannot_be_had_ends_the_plate_before_anything_moves(tmp_path, how):
-    async with SimBay(BaySettings(units=1, speed=20, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=1, speed=10, modbus_port=0)) as bay:
         port, serial_no = bay.units[0].port.path, bay.units[0].serial
         held = None
         if how == "missing":
@@ -83,7 +83,7 @@ async def test_a_port_that_cannot_be_had_ends_the_plate_before_anything_moves(tm
 
 async def test_a_mismatched_slot_is_recorded_and_the_others_go_on(tmp_path, capsys):
     store = RecordStore(f"sqlite:///{tmp_path}/records.sqlite")
-    async with SimBay(BaySettings(units=2, speed=20, seed=2, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=10, seed=2, modbus_port=0)) as bay:
         ports = [u.port.path for u in bay.units]
         good, other = bay.units[0].serial, bay.units[1].serial
         result = await _plate(tmp_path, bay, ports, [good, "NTA7777777"], writer=store)
@@ -107,7 +107,7 @@ async def test_a_mismatched_slot_is_recorded_and_the_others_go_on(tmp_path, caps
 async def test_the_refuse_option_ends_the_whole_plate_before_anything_moves_or_changes(tmp_path):
     recipe = tmp_path / "refuse.toml"
     recipe.write_text(STANDARD.read_text() + '\n[plate]\non_preflight_failure = "refuse"\n')
-    async with SimBay(BaySettings(units=2, speed=20, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=10, modbus_port=0)) as bay:
         ports = [u.port.path for u in bay.units]
         result = await _plate(tmp_path, bay, ports, [bay.units[0].serial, "NTA7777777"], recipe=recipe)
         nothing_moved(bay)
@@ -118,7 +118,7 @@ async def test_the_refuse_option_ends_the_whole_plate_before_anything_moves_or_c
     assert run.events("steps") == [] and run.stop["exit_status"] == "error"
 
 
-def _start_sim(tmp_path, units: int = 1, speed: float = 20):
+def _start_sim(tmp_path, units: int = 1, speed: float = 10):
     proc = subprocess.Popen([str(BIN / "station-sim"), "--units", str(units), "--speed", str(speed),
                              "--modbus-port", "0", "--seed", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -161,7 +161,7 @@ def test_a_mismatched_serial_on_a_separate_simulator_moves_nothing(tmp_path):
         t0 = time.monotonic()
         proc = subprocess.run([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--gimbal",
                                f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", unit["port"], "--serial",
-                               "NTA7777777", "--speed", "20", "--json", "--data-dir", str(tmp_path)],
+                               "NTA7777777", "--speed", "10", "--json", "--data-dir", str(tmp_path)],
                               capture_output=True, text=True, timeout=120, env=_env(tmp_path))
         wall = time.monotonic() - t0
         after = _registers(ep)
@@ -170,51 +170,48 @@ def test_a_mismatched_serial_on_a_separate_simulator_moves_nothing(tmp_path):
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
     res = json.loads(proc.stdout)
     assert [(u["outcome"], u["failure_code"]) for u in res["units"]] == [("ERROR", "SERIAL_MISMATCH")]
-    assert res["cycle_time_s"] < 5 and wall < 60  # the standard recipe's motion alone is over 60 s
+    assert "NO_UNITS" in res["reason"] and wall < 60  # the standard recipe's motion alone is 3.5 s at speed 10
     for uid, regs in after.items():
         assert regs[:16] == before[uid][:16]  # target, velocity, accel, decel, operation: never written
         assert not regs[16] & STATUS_ENABLED and regs[18:22] == [0, 0, 0, 0]  # not enabled; at 0, commanded 0
-    assert len(res["stored"]) == 1 and res["stored"][0]["outcome"] == "ERROR"
+    shown = subprocess.run([str(BIN / "station"), "records", "--data-dir", str(tmp_path), "show", unit["serial"],
+                            "--json"], capture_output=True, text=True, timeout=120)
+    assert [r["failure_code"] for r in json.loads(shown.stdout)["runs"]] == ["SERIAL_MISMATCH"], shown.stderr
     an = subprocess.run([str(BIN / "station"), "analyze", res["mcap"]], capture_output=True, text=True, timeout=120)
     assert an.returncode == 3 and "Traceback" not in an.stdout + an.stderr
     assert "SERIAL_MISMATCH" in an.stdout and "no unit recorded" not in an.stdout
 
 
-def test_station_unit_cannot_take_the_port_of_a_running_plate(tmp_path):
-    sim, ep = _start_sim(tmp_path, speed=20)
+def test_station_unit_cannot_take_the_port_of_a_running_plate(tmp_path, monkeypatch):
+    sim, ep = _start_sim(tmp_path, speed=5)
     env = _env(tmp_path)
+    monkeypatch.setenv("STATION_LOCK_DIR", env["STATION_LOCK_DIR"])  # this process reads the same lock files
     port = ep["units"][0]["port"]
     try:
         run = subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--gimbal",
-                                f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", port, "--speed", "20",
+                                f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", port, "--speed", "5",
                                 "--json", "--data-dir", str(tmp_path)], stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True, env=env)
         try:
-            os.environ["STATION_LOCK_DIR"] = env["STATION_LOCK_DIR"]  # this process looks at the same locks
-            lock, deadline = PortLock(port), time.monotonic() + 60
-            while time.monotonic() < deadline:  # until the run holds its port
-                try:
-                    lock.acquire()
-                    lock.release()
-                except PortInUse:
-                    break
+            lock_file, deadline = PortLock(port).path, time.monotonic() + 60
+            # until the run holds its port (read, never locked here: that could take it from the run)
+            while not (lock_file.exists() and lock_file.read_text().strip() == str(run.pid)):
+                assert time.monotonic() < deadline and run.poll() is None, "the run never took its port"
                 time.sleep(0.05)
-            else:
-                raise AssertionError("the run never took its port")
-            info = subprocess.run([str(BIN / "station"), "unit", "info", "--port", port, "--speed", "20"],
+            info = subprocess.run([str(BIN / "station"), "unit", "info", "--port", port, "--speed", "5"],
                                   capture_output=True, text=True, timeout=60, env=env)
             out, err = run.communicate(timeout=240)
         finally:
-            os.environ.pop("STATION_LOCK_DIR", None)
             if run.poll() is None:
                 run.kill()
                 run.wait()
         assert info.returncode == 1 and "in use" in info.stderr and f"pid {run.pid}" in info.stderr, info.stderr
         assert "Traceback" not in info.stderr and len(info.stderr.strip().splitlines()) == 1
-        assert run.returncode == 0, err
         res = json.loads(out)
-        assert [(u["outcome"], u["failure_code"]) for u in res["units"]] == [("PASS", None)]  # not LINK_LOST
-        after = subprocess.run([str(BIN / "station"), "unit", "info", "--port", port, "--speed", "20"],
+        got = [(u["outcome"], u["failure_code"], u["failure_message"]) for u in res["units"]]
+        assert got == [("PASS", None, None)], err  # not LINK_LOST
+        assert run.returncode == 0
+        after = subprocess.run([str(BIN / "station"), "unit", "info", "--port", port, "--speed", "5"],
                                capture_output=True, text=True, timeout=60, env=env)
         assert after.returncode == 0, after.stderr  # the run let go of it
     finally:
@@ -239,7 +236,7 @@ async def test_analyze_says_aborted_and_truncated_and_exits_non_zero(tmp_path, c
 
     runs.Engine = Spy
     try:
-        result, _ = await run_sim_plate(tmp_path, units=1, speed=20, observers=[abort_obs])
+        result, _ = await run_sim_plate(tmp_path, units=1, speed=10, observers=[abort_obs])
     finally:
         runs.Engine = orig
     assert outcomes(result) == [(Outcome.ABORTED, "ABORTED")]
@@ -249,7 +246,7 @@ async def test_analyze_says_aborted_and_truncated_and_exits_non_zero(tmp_path, c
     assert [(u["outcome"], u["recorded_outcome"]) for u in doc["units"]] == [("INCOMPLETE", "ABORTED")]
     assert analyze_command(result.mcap_path) == 3
     text = capsys.readouterr().out
-    assert "aborted" in text and "PASS" not in text and "recorded: ABORTED" in text
+    assert "aborted" in text and "INCOMPLETE (recorded: ABORTED)" in text and "PASS (recorded" not in text
     # the same recording cut in half, as a crash leaves it
     cut = tmp_path / "cut.mcap"
     data = result.mcap_path.read_bytes()
@@ -260,7 +257,7 @@ async def test_analyze_says_aborted_and_truncated_and_exits_non_zero(tmp_path, c
     assert all(u["outcome"] == "INCOMPLETE" for u in doc["units"])
     assert analyze_command(cut) == 3
     text = capsys.readouterr().out
-    assert "truncated" in text and "FAIL" not in text.split("exit status")[-1]
+    assert "truncated" in text and "INCOMPLETE (recorded" in text and "FAIL (recorded" not in text
 
 
 async def test_runs_on_separate_ports_do_not_lock_each_other(tmp_path):
