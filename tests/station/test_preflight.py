@@ -207,10 +207,13 @@ def test_station_unit_cannot_take_the_port_of_a_running_plate(tmp_path, monkeypa
                 run.wait()
         assert info.returncode == 1 and "in use" in info.stderr and f"pid {run.pid}" in info.stderr, info.stderr
         assert "Traceback" not in info.stderr and len(info.stderr.strip().splitlines()) == 1
-        res = json.loads(out)
-        got = [(u["outcome"], u["failure_code"], u["failure_message"]) for u in res["units"]]
-        assert got == [("PASS", None, None)], err  # not LINK_LOST
-        assert run.returncode == 0
+        (unit,) = json.loads(out)["units"]
+        # a second reader on the line would split its bytes: broken frames, then LINK_LOST. (A loaded machine
+        # may still lose a few samples to a starved reader, so link.sample_loss is not the evidence here.)
+        assert unit["outcome"] != "ERROR", (unit["failure_code"], unit["failure_message"], err)
+        link = {m["name"]: m["value"] for m in unit["measurements"] if m["name"].startswith("link.")}
+        assert link["link.frame_error_rate"] == 0.0, link
+        assert unit["outcome"] == "PASS" or unit["failure_code"] == "link.sample_loss", unit["failure_message"]
         after = subprocess.run([str(BIN / "station"), "unit", "info", "--port", port, "--speed", "5"],
                                capture_output=True, text=True, timeout=60, env=env)
         assert after.returncode == 0, after.stderr  # the run let go of it
