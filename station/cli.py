@@ -154,11 +154,9 @@ def _gimbal_problem(url: str) -> str | None:
 
 def _explain(exc: BaseException) -> str:
     """One line for an error no command handled itself (the safety net: never a traceback)."""
-    try:
-        from pydantic import ValidationError
-        from sqlalchemy.exc import SQLAlchemyError
-    except ImportError:  # pragma: no cover - both are dependencies
-        ValidationError = SQLAlchemyError = ()  # noqa: N806
+    from pydantic import ValidationError
+    from sqlalchemy.exc import SQLAlchemyError
+
     if isinstance(exc, ValidationError):
         e = exc.errors()[0]
         return f"{'.'.join(map(str, e['loc'])) or 'value'}: {e['msg']}"
