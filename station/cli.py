@@ -175,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not args.verbose:  # pymodbus warns of every refused connect; the driver's own error says it once
+        for name in ("pymodbus", "pymodbus.logging"):
+            logging.getLogger(name).setLevel(logging.ERROR)
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     try:
         return int(args.func(args) or 0)
