@@ -157,11 +157,9 @@ def _gimbal_problem(url: str) -> str | None:
 
 def _explain(exc: BaseException) -> str:
     """One line for an error no command handled itself (the safety net: never a traceback)."""
-    try:
-        from pydantic import ValidationError
-        from sqlalchemy.exc import SQLAlchemyError
-    except ImportError:  # pragma: no cover - both are dependencies
-        ValidationError = SQLAlchemyError = ()
+    from pydantic import ValidationError
+    from sqlalchemy.exc import SQLAlchemyError
+
     if isinstance(exc, ValidationError):
         e = exc.errors()[0]
         return f"{'.'.join(map(str, e['loc'])) or 'value'}: {e['msg']}"
@@ -177,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not args.verbose:  # pymodbus warns of every refused connect; the driver's own error says it once
+        for name in ("pymodbus", "pymodbus.logging"):
+            logging.getLogger(name).setLevel(logging.ERROR)
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     try:
         return int(args.func(args) or 0)
