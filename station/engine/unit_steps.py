@@ -44,6 +44,7 @@ class UnitSteps:
         self._described: set[str] = set()  # slots whose topics are declared (a page needs its descriptor)
         self._reported: set[str] = set()  # slots whose result is recorded
         self._prepared: set[int] = set()  # slots past preflight, whose unit the run may have changed
+        self._boots: dict[int, int] = {}  # each prepared unit's BOOT count after the run's own reboot
 
     def start_analysis_worker(self) -> None:
         self._pool = shared_analysis_pool()
@@ -148,6 +149,7 @@ class UnitSteps:
         self._prepared.add(slot.slot)  # from here on the unit may change: cleanup puts it back
         slot.previous_cal = _values(await drv.get_cal(1))
         await drv.reboot()  # a fresh procedure, with the stored calibration active
+        self._boots[slot.slot] = drv.boots
         await drv.stream_start(self.e.plan.stream_rate_hz, int(STREAM_CONTENT))
         self._emit(slot, "calibration", [{"which": "previous", **slot.previous_cal}])
 
@@ -169,6 +171,8 @@ class UnitSteps:
                 return
             if ev.result == CalResult.MOVED and attempt == 0:
                 continue  # a knock during the capture: capture again, once
+            if self._rebooted(slot):
+                return
             name = CalResult(ev.result).name if ev.result in CalResult._value2member_map_ else str(ev.result)
             where = f"{step.phase} {step.face or ''}".strip()
             slot.fail(Outcome.FAIL, f"CAL_{name}", f"{where}: the unit rejected the calibration command "
@@ -283,8 +287,17 @@ class UnitSteps:
         m = judge("readback.match", 1.0 if same else 0.0, "", 1.0, 1.0)
         slot.measurements.append(m)
         self._emit(slot, "measurements", [m.to_dict()])
-        if m.outcome != Outcome.PASS:
+        if m.outcome != Outcome.PASS and not self._rebooted(slot):
             slot.fail(Outcome.FAIL, "readback.match", "the stored calibration differs from the one computed")
+
+    def _rebooted(self, slot: UnitSlot) -> bool:
+        """The unit booted again by itself (a power glitch, a watchdog): its RAM went back to NVM and its procedure
+        was forgotten, so a rejected step or a stale read-back says nothing about the unit. ERROR, not FAIL."""
+        if slot.driver.boots <= self._boots.get(slot.slot, slot.driver.boots):
+            return False
+        slot.fail(Outcome.ERROR, "UNIT_REBOOTED", "the unit rebooted during the run (power glitch or reset): "
+                  "its RAM went back to its stored calibration and the procedure was lost")
+        return True
 
     async def judge_remaining(self) -> None:
         await self._each(self._judge, [s for s in self.active if not s.measurements])
