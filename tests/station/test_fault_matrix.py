@@ -19,7 +19,20 @@ import pytest
 
 from tests.db.tcp_proxy import TcpProxy
 from tests.station.faultkit import (
-    BIN, CALIBRATE, GET_CAL, REBOOT, SAVE, Sim, UnitTap, cal_get, frame, group, kill_group, records, wait_for)
+    BIN,
+    CALIBRATE,
+    GET_CAL,
+    REBOOT,
+    SAVE,
+    Sim,
+    UnitTap,
+    cal_get,
+    frame,
+    group,
+    kill_group,
+    records,
+    wait_for,
+)
 from tests.station.plate import STANDARD
 from tests.station.simproc import OutsideMaster
 
@@ -36,6 +49,7 @@ class Bench:
     taps: list[UnitTap]
     data: Path
     p: subprocess.Popen | None = None
+    halted: dict | None = None
 
 
 # --- faults --------------------------------------------------------------------------------------------------
@@ -43,6 +57,7 @@ class Bench:
 def estop(b: Bench) -> None:
     for axis in ("outer", "inner"):
         b.master.command(axis, "estop")  # mbpoll -r 11 ... 4
+    b.halted = b.master.read_all()  # where it stopped: it must not move from there
 
 
 def alarm(b: Bench) -> None:
@@ -130,27 +145,32 @@ class Case:
     saved: tuple[bool, bool] = (False, False)  # the unit's NVM holds a new calibration
 
 
+PARKED_PASS = "parked", (False, True)  # the other unit went on, passed and was saved; the gimbal parked after
 CASES = {
-    "unit-drop@preflight": Case(unit_drop, "preflight", (("ERROR", "?"), ("PASS", None)), "parked",
-                                (False, True)),
-    "unit-reset@gyro-bias": Case(unit_reset, "gyro-bias", (("ERROR", "?"), ("PASS", None)), "parked", (False, True)),
-    "estop@x-turn": Case(estop, "x turn", (("ABORTED", "ESTOP"), ("ABORTED", "ESTOP")), "estop"),
-    "sigint@pass-1": Case(sigint, "pass 1", (("ABORTED", None), ("ABORTED", None)), "parked"),
-    "gimbal-drop@pass-1": Case(gimbal_drop, "pass 1", (("ERROR", "GIMBAL_LINK"), ("ERROR", "GIMBAL_LINK")), "rest"),
-    "alarm@pass-2": Case(alarm, "pass 2", (("ERROR", "?"), ("ERROR", "?")), "alarm"),
-    "sigkill@pass-2": Case(sigkill, "pass 2", (("INTERRUPTED", None), ("INTERRUPTED", None)), "rest"),
-    "estop@verify-pose": Case(estop, "verify pose", (("ABORTED", "ESTOP"), ("ABORTED", "ESTOP")), "estop"),
-    "unit-reset@save": Case(unit_reset, "save", (("ERROR", "?"), ("PASS", None)), "parked", (False, True)),
-    "unit-drop@read-back": Case(unit_drop, "read-back", (("ERROR", "?"), ("PASS", None)), "parked", (True, True)),
+    "unit-drop@preflight": Case(unit_drop, "preflight", (("ERROR", "UNIT_ERROR"), ("PASS", None)), *PARKED_PASS),
+    "unit-reset@gyro-bias": Case(unit_reset, "gyro-bias", (("ERROR", "UNIT_REBOOTED"), ("PASS", None)),
+                                 *PARKED_PASS),
+    "estop@x-turn": Case(estop, "x turn", (("ABORTED", "ESTOP"),) * 2, "estop"),
+    "sigint@pass-1": Case(sigint, "pass 1", (("ABORTED", "ABORTED"),) * 2, "parked"),
+    "gimbal-drop@pass-1": Case(gimbal_drop, "pass 1", (("ERROR", "GIMBAL_LINK"),) * 2, "rest"),
+    "alarm@pass-2": Case(alarm, "pass 2", (("ERROR", "GIMBAL_BAD_PARAMETER"),) * 2, "alarm"),
+    "sigkill@pass-2": Case(sigkill, "pass 2", (("INTERRUPTED", "STATION_STOPPED"),) * 2, "rest"),
+    "estop@verify-pose": Case(estop, "verify pose", (("ABORTED", "ESTOP"),) * 2, "estop"),
+    "unit-reset@save": Case(unit_reset, "save", (("ERROR", "UNIT_REBOOTED"), ("PASS", None)), *PARKED_PASS),
+    # the first unit's NVM holds its new calibration (SAVE went through) but it was never read back: ERROR
+    "unit-drop@read-back": Case(unit_drop, "read-back", (("ERROR", "LINK_LOST"), ("PASS", None)), "parked",
+                                (True, True)),
 }
 
 
 def station_run(b: Bench, *extra: str) -> subprocess.Popen:
+    """`station run` through the taps and the cuttable link; the operator has scanned every unit."""
     units = [a for t in b.taps for a in ("--unit", t.url)]
+    serials = [a for s in b.sim.serials for a in ("--serial", s)]
     with open(b.data.parent / "stderr", "ab") as err:
         return subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--speed", SPEED,
                                  "--gimbal", f"tcp://127.0.0.1:{b.link.port}", *units, "--json",
-                                 "--data-dir", str(b.data), *extra],
+                                 "--data-dir", str(b.data), *(extra or serials)],
                                 stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
 
 
@@ -160,6 +180,13 @@ def gimbal_state(b: Bench) -> str:
     alarms = {r.alarm for r in regs.values() if r.bit("ALARM")}
     where = "/".join(f"{r.encoder_mdeg / 1000:g}" for r in regs.values())
     return f"{'moving' if moving else 'still'} at {where} deg" + (f", latched {sorted(alarms)}" if alarms else "")
+
+
+def table_row(name: str, case: Case, gimbal: str, cals: list, nvm0: list, outcomes: list, orphans: list) -> str:
+    units = " ; ".join(f"{'RAM=NVM' if c['active'] == c['stored'] else 'RAM CHANGED'}, "
+                       f"NVM {'new' if c['stored'] != n else 'as before'}" for c, n in zip(cals, nvm0, strict=True))
+    recs = " ; ".join(f"{o} {c or ''}".strip() for o, c in outcomes)
+    return f"| {name.split('@')[0]} | {case.point} | {gimbal} | {units} | {recs} | {len(orphans)} |"
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -189,12 +216,8 @@ def test_fault(name, tmp_path):
         regs = b.master.read_all()
         cals = [cal_get(p, SPEED) for p in sim.ports]
         got = {s: (o, c) for s, o, c in records(b.data)}
-        row = (f"| {name.split('@')[0]} | {case.point} | {gimbal_state(b)} | "
-               + " ; ".join(f"{'RAM=NVM' if c['active'] == c['stored'] else 'RAM CHANGED'}, "
-                            f"NVM {'saved' if c['stored'] != n else 'as before'}" for c, n in zip(cals, nvm0))
-               + " | " + " ; ".join(f"{o} {c or ''}".strip() for o, c in (got.get(s, ("none", None))
-                                                                          for s in sim.serials))
-               + f" | {len(orphans)} |")
+        row = table_row(name, case, gimbal_state(b), cals, nvm0, [got.get(s, ("none", None)) for s in sim.serials],
+                        orphans)
         print(row)
         if table := os.environ.get("FAULT_MATRIX_TABLE"):
             with open(table, "a") as f:
@@ -203,10 +226,10 @@ def test_fault(name, tmp_path):
         assert "Traceback" not in err, err[-3000:]
         assert orphans == [], orphans
         assert len(records(b.data)) == 2 and set(got) == set(sim.serials), got
-        for serial, want in zip(sim.serials, case.outcomes):
+        for serial, want in zip(sim.serials, case.outcomes, strict=True):
             o, c = got[serial]
-            assert o == want[0] and (want[1] == "?" or c == want[1]), (serial, got[serial], err[-2000:])
-        for c, n, saved in zip(cals, nvm0, case.saved):
+            assert (o, c) == want, (serial, got[serial], err[-2000:])
+        for c, n, saved in zip(cals, nvm0, case.saved, strict=True):
             assert c["active"] == c["stored"], c  # no unit is left with its RAM changed
             assert (c["stored"] != n) == saved, (c, n)
         assert not any(r.bit("MOVING") for r in regs.values()), regs
@@ -216,6 +239,9 @@ def test_fault(name, tmp_path):
                        if case.gimbal == "estop" or a == "outer"), regs
         else:
             assert not any(r.bit("ALARM") for r in regs.values()), regs
+        if b.halted is not None:
+            assert {a: r.encoder_mdeg for a, r in regs.items()} == \
+                {a: r.encoder_mdeg for a, r in b.halted.items()}, (b.halted, regs)
         if case.gimbal == "parked":
             assert all(r.encoder_mdeg % 360_000 == 0 for r in regs.values()), regs
     finally:
