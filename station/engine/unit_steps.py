@@ -67,6 +67,8 @@ class UnitSteps:
                 if st.get("frames") and (st.get("crc_errors") or st.get("retries")):
                     code = "LINK_ERRORS"  # it answers, but the line garbles and loses frames
                     res = f"{res} ({st.get('crc_errors', 0)} bad frames, {st.get('retries', 0)} retries)"
+                elif code == "UNIT_ERROR" and slot.opened and not slot.driver.link_ok:
+                    code = "LINK_LOST"  # the port itself failed (a cable pulled): the stream monitor's code too
                 slot.fail(Outcome.ERROR, code, f"slot {slot.slot + 1}: {res}")
                 log.warning("unit %s: %s", slot.name, res)
 
