@@ -12,7 +12,10 @@ from sqlalchemy.engine import Connection
 from db import chain
 from db.engine import PG_CHAIN_LOCK
 from db.models import RunRecord
-from db.schema import audit_events, measurements, parameters, runs, units
+from db.schema import audit_events, fixture_checks, fixture_models, measurements, parameters, runs, units
+
+# Every table whose rows share the one chain sequence.
+CHAIN_TABLES = (runs, audit_events, fixture_models, fixture_checks)
 
 
 def lock_chain(conn: Connection) -> None:
@@ -24,7 +27,7 @@ def lock_chain(conn: Connection) -> None:
 
 def chain_tail(conn: Connection) -> tuple[int, str]:
     best = (0, chain.GENESIS)
-    for table in (runs, audit_events):
+    for table in CHAIN_TABLES:
         row = conn.execute(
             sa.select(table.c.seq, table.c.row_hash).order_by(table.c.seq.desc()).limit(1)
         ).first()
@@ -99,3 +102,13 @@ def append_audit(
     h = chain.row_hash("audit_events", seq, prev, chain.audit_content(event))
     conn.execute(audit_events.insert().values(**event, seq=seq, prev_hash=prev, row_hash=h))
     return event["event_id"], seq, h
+
+
+def append_row(conn: Connection, table: sa.Table, row: dict, content_of) -> tuple[int, str]:
+    """Append one fixture row (model or check) to the chain: lock, tail, hash, insert."""
+    lock_chain(conn)
+    seq, prev = chain_tail(conn)
+    seq += 1
+    h = chain.row_hash(table.name, seq, prev, content_of(row))
+    conn.execute(table.insert().values(**row, seq=seq, prev_hash=prev, row_hash=h))
+    return seq, h

@@ -45,8 +45,16 @@ RUN_FIELDS = (
 MEASUREMENT_FIELDS = ("name", "value", "unit", "low", "high", "outcome")
 PARAMETER_FIELDS = ("name", "source", "value", "sigma", "unit")
 AUDIT_FIELDS = ("event_id", "at", "actor", "action", "target_table", "target_id", "before", "after")
+# Optional run fields (added after records existed): hashed only when set, so older rows keep their hash.
+RUN_OPTIONAL_FIELDS = ("fixture_model_version",)
+FIXTURE_MODEL_FIELDS = (
+    "model_id", "fixture_id", "version", "model", "made_by", "made_at", "recording_path", "recording_sha256",
+)
+FIXTURE_CHECK_FIELDS = (
+    "check_id", "fixture_id", "model_version", "at", "made_by", "passed", "residuals", "recording_path",
+)
 FLOAT_FIELDS = frozenset({"value", "low", "high", "sigma"})
-INT_FIELDS = frozenset({"attempt", "slot", "mcap_size"})
+INT_FIELDS = frozenset({"attempt", "slot", "mcap_size", "fixture_model_version", "version", "model_version"})
 
 
 def ts(value: datetime) -> str:
@@ -95,9 +103,11 @@ def _conv(name: str):
         return _f
     if name in INT_FIELDS:
         return _i
-    if name in ("run_id", "event_id"):
+    if name == "passed":
+        return bool
+    if name in ("run_id", "event_id", "model_id", "check_id"):
         return _u
-    if name in ("started_at", "ended_at", "stored_at", "at"):
+    if name in ("started_at", "ended_at", "stored_at", "at", "made_at"):
         return _t
     return _s
 
@@ -105,12 +115,17 @@ def _conv(name: str):
 # Per-field converters, resolved once: the bulk loader hashes a million runs through these.
 _RUN_CONV = tuple((f, _conv(f)) for f in RUN_FIELDS)
 _AUDIT_CONV = tuple((f, _conv(f)) for f in AUDIT_FIELDS)
+_FIXTURE_MODEL_CONV = tuple((f, _conv(f)) for f in FIXTURE_MODEL_FIELDS)
+_FIXTURE_CHECK_CONV = tuple((f, _conv(f)) for f in FIXTURE_CHECK_FIELDS)
 
 
 def run_content(
     run: Mapping[str, Any], measurements: Iterable[Mapping[str, Any]], parameters: Iterable[Mapping[str, Any]]
 ) -> dict[str, Any]:
     content = {f: conv(run.get(f)) for f, conv in _RUN_CONV}
+    for f in RUN_OPTIONAL_FIELDS:
+        if run.get(f) is not None:
+            content[f] = norm(f, run[f])
     content["measurements"] = [
         {
             "name": m["name"],
@@ -137,6 +152,14 @@ def run_content(
 
 def audit_content(event: Mapping[str, Any]) -> dict[str, Any]:
     return {f: conv(event.get(f)) for f, conv in _AUDIT_CONV}
+
+
+def fixture_model_content(row: Mapping[str, Any]) -> dict[str, Any]:
+    return {f: conv(row.get(f)) for f, conv in _FIXTURE_MODEL_CONV}
+
+
+def fixture_check_content(row: Mapping[str, Any]) -> dict[str, Any]:
+    return {f: conv(row.get(f)) for f, conv in _FIXTURE_CHECK_CONV}
 
 
 def row_hash(table: str, seq: int, prev_hash: str, content: Mapping[str, Any]) -> str:

@@ -172,7 +172,8 @@ def _verify(store: RecordStore, args) -> int:
         return 1
     head = res.head
     text = f"{head.seq}:{head.row_hash}" if head else "0:" + "0" * 64
-    print(f"verify ok: {res.runs} run(s), {res.audit_events} audit event(s); head {text}")
+    print(f"verify ok: {res.runs} run(s), {res.audit_events} audit event(s), {res.fixture_models} fixture "
+          f"model(s), {res.fixture_checks} fixture check(s); head {text}")
     for note in res.notes:
         print(f"  {note}")
     if args.head_out:

@@ -17,7 +17,7 @@ from db.models import utcnow
 from db.queries import RunFilter, complete_record
 from db.schema import measurements, parameters, runs
 
-CSV_RUN_COLUMNS = [*chain.RUN_FIELDS, "seq", "row_hash", "effective_outcome"]
+CSV_RUN_COLUMNS = [*chain.RUN_FIELDS, *chain.RUN_OPTIONAL_FIELDS, "seq", "row_hash", "effective_outcome"]
 
 
 def _rows(conn: Connection, f: RunFilter, page: int = 500):

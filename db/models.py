@@ -96,6 +96,9 @@ class RunRecord(_Record):
     recipe_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     software_version: str = Field(max_length=64)
     fixture_id: str = Field(max_length=64)
+    # The version of the fixture model (db fixture_models, per fixture_id) the run calibrated with; None when
+    # the run used no stored model (an ideal one, a file, or a record from before fixture models existed).
+    fixture_model_version: int | None = Field(default=None, ge=1)
     started_at: datetime
     ended_at: datetime
     outcome: RunOutcome

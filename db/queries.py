@@ -113,6 +113,22 @@ def load_record(conn: Connection, run_id: uuid.UUID) -> RunRecord | None:
     )
 
 
+# The run's gravity matrices by the parameters that carry them (station.analysis): the one the firmware
+# computed in the fixture frame, and the one stored in the unit (the case-frame matrix the host wrote, or the
+# firmware's own when the recipe calibrates in the fixture frame).
+GRAVITY_MATRIX_PARAMS = {"firmware": ("accel.G", "unit"), "case": ("accel.G_case", "host"),
+                         "stored": ("accel.G_stored", "unit")}
+
+
+def gravity_matrices(params: list[dict]) -> dict[str, list[list[float]] | None]:
+    by = {(p["name"], p["source"]): p["value"] for p in params}
+    out: dict[str, list[list[float]] | None] = {}
+    for key, (prefix, source) in GRAVITY_MATRIX_PARAMS.items():
+        vals = [[by.get((f"{prefix}.{i}.{j}", source)) for j in range(3)] for i in range(3)]
+        out[key] = None if any(v is None for row in vals for v in row) else vals
+    return out
+
+
 def complete_record(conn: Connection, r: Any) -> dict:
     """JSON-ready: run fields, measurements, parameters, dispositions, audit, chain, artifact hashes."""
     run_id = r["run_id"]
@@ -121,6 +137,8 @@ def complete_record(conn: Connection, r: Any) -> dict:
     out["artifacts"] = {"mcap": {"path": r["mcap_path"], "sha256": r["mcap_sha256"], "size": r["mcap_size"]}}
     out["measurements"] = _children(conn, measurements, run_id)
     out["parameters"] = _children(conn, parameters, run_id)
+    out["fixture_model_version"] = r.get("fixture_model_version")
+    out["gravity_matrices"] = gravity_matrices(out["parameters"])
     disp = (
         conn.execute(
             sa.select(dispositions)

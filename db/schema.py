@@ -14,7 +14,10 @@ from sqlalchemy.types import TypeDecorator
 metadata = sa.MetaData()
 
 # Tables the application only ever INSERTs into; the migration installs triggers refusing UPDATE/DELETE.
-RECORD_TABLES = ("units", "runs", "measurements", "parameters", "audit_events", "dispositions")
+RECORD_TABLES = (
+    "units", "runs", "measurements", "parameters", "audit_events", "dispositions", "fixture_models",
+    "fixture_checks",
+)
 
 
 class UTCDateTime(TypeDecorator):
@@ -70,6 +73,7 @@ runs = sa.Table(
     sa.Column("recipe_sha256", sa.String(64), nullable=False),
     sa.Column("software_version", sa.String(64), nullable=False),
     sa.Column("fixture_id", sa.String(64), nullable=False),
+    sa.Column("fixture_model_version", sa.Integer),  # the fixture model the run calibrated with (0004)
     sa.Column("started_at", UTCDateTime, nullable=False),
     sa.Column("ended_at", UTCDateTime, nullable=False),
     sa.Column("outcome", sa.String(16), nullable=False),
@@ -147,6 +151,39 @@ dispositions = sa.Table(
     sa.CheckConstraint("kind IN ('override','retest','scrap','correction')", name="ck_dispositions_kind"),
     sa.Index("ix_dispositions_serial", "serial"),
     sa.Index("ix_dispositions_run", "run_id"),
+)
+
+# A fixture's metrology (station.calib.fixture.FixtureModel.to_dict(), with σ), versioned per fixture and
+# in the hash chain like runs: a run names the version it calibrated with.
+fixture_models = sa.Table(
+    "fixture_models",
+    metadata,
+    sa.Column("model_id", sa.Uuid, primary_key=True),
+    *_chain_columns(),
+    sa.Column("fixture_id", sa.String(64), nullable=False),
+    sa.Column("version", sa.Integer, nullable=False),
+    sa.Column("model", sa.Text, nullable=False),  # canonical JSON, so the hash covers the exact bytes
+    sa.Column("made_by", sa.String(64), nullable=False),
+    sa.Column("made_at", UTCDateTime, nullable=False),
+    sa.Column("recording_path", sa.Text),
+    sa.Column("recording_sha256", sa.String(64)),
+    sa.UniqueConstraint("fixture_id", "version", name="uq_fixture_models_version"),
+)
+
+# One check of a fixture against one of its models with the reference unit.
+fixture_checks = sa.Table(
+    "fixture_checks",
+    metadata,
+    sa.Column("check_id", sa.Uuid, primary_key=True),
+    *_chain_columns(),
+    sa.Column("fixture_id", sa.String(64), nullable=False),
+    sa.Column("model_version", sa.Integer, nullable=False),
+    sa.Column("at", UTCDateTime, nullable=False),
+    sa.Column("made_by", sa.String(64), nullable=False),
+    sa.Column("passed", sa.Boolean, nullable=False),
+    sa.Column("residuals", sa.Text, nullable=False),  # canonical JSON
+    sa.Column("recording_path", sa.Text),
+    sa.Index("ix_fixture_checks_fixture_at", "fixture_id", "seq"),
 )
 
 roles = sa.Table(

@@ -11,6 +11,7 @@ import sqlalchemy as sa
 
 from db import append, chain
 from db.engine import make_engine, migrate, normalize_url
+from db.fixture_records import FixtureRecordsMixin
 from db.models import (
     DISPOSITION_KINDS,
     RUN_OUTCOMES,
@@ -29,7 +30,7 @@ from db.users import UsersMixin
 DISPOSING_ROLES = ("quality", "admin")
 
 
-class RecordStore(UsersMixin):
+class RecordStore(UsersMixin, FixtureRecordsMixin):
     """Append-only, hash-chained records. `write_run` returns only after its transaction has committed."""
 
     def __init__(

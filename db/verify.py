@@ -1,4 +1,5 @@
-"""Walk the hash chain (runs and audit events in seq order) and name the first row that is not as written.
+"""Walk the hash chain (runs, audit events, fixture models and checks in seq order) and name the first row
+that is not as written.
 
 For each row: is its stored hash the hash of its content (else *altered*), is it chained to the row before it
 (else *reordered* if the row it was chained to is elsewhere in the table, *missing* if the sequence has a
@@ -17,8 +18,9 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
 from db import chain
+from db.append import CHAIN_TABLES
 from db.models import ChainHead
-from db.schema import audit_events, dispositions, measurements, parameters, runs
+from db.schema import audit_events, dispositions, fixture_checks, fixture_models, measurements, parameters, runs
 
 BATCH = 2000
 
@@ -41,6 +43,8 @@ class VerifyResult:
     rows: int = 0
     runs: int = 0
     audit_events: int = 0
+    fixture_models: int = 0
+    fixture_checks: int = 0
     head: ChainHead | None = None
     problem: Problem | None = None
     notes: list[str] = field(default_factory=list)
@@ -83,12 +87,18 @@ def _chain_rows(conn: Connection, lo: int, hi: int):
                 chain.audit_content(a),
             )
         )
+    for table, key, content_of in (
+        (fixture_models, "model_id", chain.fixture_model_content),
+        (fixture_checks, "check_id", chain.fixture_check_content),
+    ):
+        for f in conn.execute(sa.select(table).where(table.c.seq >= lo, table.c.seq < hi)).mappings():
+            rows.append((f["seq"], table.name, str(f[key]), f["prev_hash"], f["row_hash"], content_of(f)))
     rows.sort(key=lambda x: (x[0], x[1]))
     return rows
 
 
 def _find_hash(conn: Connection, h: str) -> tuple[str, int] | None:
-    for t in (runs, audit_events):
+    for t in CHAIN_TABLES:
         seq = conn.execute(sa.select(t.c.seq).where(t.c.row_hash == h)).scalar()
         if seq is not None:
             return t.name, seq
@@ -97,7 +107,7 @@ def _find_hash(conn: Connection, h: str) -> tuple[str, int] | None:
 
 def _seq_bounds(conn: Connection) -> tuple[int, int]:
     lo, hi = [], []
-    for t in (runs, audit_events):
+    for t in CHAIN_TABLES:
         a, b = conn.execute(sa.select(sa.func.min(t.c.seq), sa.func.max(t.c.seq))).one()
         if a is not None:
             lo.append(a)
@@ -148,6 +158,8 @@ def _walk(conn: Connection, res: VerifyResult, hashes: dict[int, str]) -> None:
             res.rows += 1
             res.runs += table == "runs"
             res.audit_events += table == "audit_events"
+            res.fixture_models += table == "fixture_models"
+            res.fixture_checks += table == "fixture_checks"
             expected, prev, prev_row = seq + 1, stored_hash, here
     if res.rows:
         res.head = ChainHead(seq=expected - 1, row_hash=prev, table=prev_row[0], row_id=prev_row[2])

@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     from station.service.cli import add_serve_parser
 
     add_gimbal_parser(sub)
+    from station.fixture_cli import add_fixture_parser
+
+    add_fixture_parser(sub)
 
     add_records_parser(sub)
     add_serve_parser(sub)

@@ -22,6 +22,8 @@ ANY_COLUMN = {
     "parameters": "unit",
     "audit_events": "actor",
     "dispositions": "actor",
+    "fixture_models": "made_by",
+    "fixture_checks": "made_by",
 }
 
 
@@ -54,6 +56,8 @@ def drop_triggers(store: RecordStore) -> None:
 
 def test_triggers_refuse_raw_update_and_delete_on_every_record_table(filled):
     store, _ = filled
+    store.add_fixture_model("FX-0007", {"level_x_deg": 0.1}, "tech.tom")  # so the fixture tables have rows
+    store.add_fixture_check("FX-0007", 1, True, {"level_x_deg": 0.001}, "tech.tom")
     for table in RECORD_TABLES:
         col = ANY_COLUMN[table]
         for sql in (f"UPDATE {table} SET {col} = {col}", f"DELETE FROM {table}"):
