@@ -23,7 +23,7 @@ MIN_CAPTURE = 100  # fewer samples of a 1000-sample capture than this is a broke
 AGREE_PARAMS = (*(f"gyro.bias.{a}" for a in AXES2), *(f"gyro.scale.{a}" for a in AXES2),
                 *(f"accel.bias.{a}" for a in AXES3), *(f"accel.scale.{a}" for a in AXES3), "accel.tilt")
 PARAM_UNITS = {"gyro.bias": "deg/s", "gyro.scale": "", "accel.bias": "g", "accel.scale": "", "accel.G": "",
-               "accel.tilt": "deg"}
+               "accel.tilt": "deg"}  # "accel.G" also covers accel.G_case and accel.G_stored
 
 
 @dataclass
@@ -49,6 +49,10 @@ class UnitRecording:
     stored_cal: dict[str, list[float]] | None
     previous_cal: dict[str, list[float]] | None
     link: dict
+    # a case-frame run: the fixture model (station.calib.fixture.FixtureModel's dict) and this unit's 0-based
+    # slot. The true orientations then come from the model: pass 2's targets and verification's expectations.
+    fixture: dict | None = None
+    slot: int | None = None
 
 
 @dataclass
@@ -174,6 +178,41 @@ def _estimate(rec: UnitRecording, st: _Stream, autocorr: bool, notes: list[str])
     return est, stability, static
 
 
+def case_gravity(rec: UnitRecording) -> calib.GravityMatrix:
+    """Pass 2 in the unit's case frame: the gravity matrix that makes the case read the *true* gravity at each
+    pass-2 capture (the fixture model at the capture's encoder pose), with the unit's own bias and scale (the
+    ones it stores beside it). Raises ValueError when the captures do not allow it."""
+    from station.calib.fixture import FixtureModel, case_gravity_targets
+
+    if rec.fixture is None or not rec.unit_cal:
+        raise ValueError("a case-frame gravity matrix needs the fixture model and the unit's calibration")
+    notes: list[str] = []
+    st = _Stream(rec)
+    _, _, faces = _captures(rec, st, notes)
+    if len(faces["face-pass2"]) != 6 or len(faces["face-pass1"]) != 6:
+        raise ValueError(f"pass 2 has {sorted(faces['face-pass2'])}: all six faces are needed")
+    poses = {w.face or calib.detect_face(st.capture(w).accel.mean(axis=0)): w.pose for w in rec.windows
+             if w.kind == "calibrate" and w.phase == "face-pass2" and _ok(w)}
+    if set(poses) != set(faces["face-pass2"]) or any(p is None for p in poses.values()):
+        raise ValueError("pass 2's captures carry no gimbal pose")
+    host = calib.estimate_accel_bias_scale(faces["face-pass1"], True, True)
+    bs = calib.AccelBiasScale(calib.Estimate(np.asarray(rec.unit_cal["accel_bias"], dtype=float), host.bias.sigma),
+                              calib.Estimate(np.asarray(rec.unit_cal["accel_scale"], dtype=float), host.scale.sigma))
+    targets = case_gravity_targets(FixtureModel.from_dict(rec.fixture), rec.slot, poses)
+    from station.calib.fixture import estimate_case_gravity_matrix
+
+    return estimate_case_gravity_matrix(faces["face-pass2"], bs, targets)
+
+
+def _true_rotation(rec: UnitRecording, pose: tuple[float, float]) -> Rotation:
+    """The case's true orientation at an encoder pose: the fixture model's, or the ideal gimbal's."""
+    if rec.fixture is None:
+        return Rotation.from_euler("XY", pose, degrees=True)  # intrinsic: Rx(outer)·Ry(inner)
+    from station.calib.fixture import FixtureModel
+
+    return Rotation.from_matrix(FixtureModel.from_dict(rec.fixture).case_rotation(rec.slot, *pose))
+
+
 def _tilt_stability(faces: dict, bs: calib.AccelBiasScale) -> float:
     """Angle (deg) of the rotation best mapping pass-1 gravity directions onto pass 2's, after bias/scale:
     a unit that shifted in its slot between the passes shows here, while the gravity matrix absorbs it."""
@@ -249,6 +288,13 @@ def analyze_unit(rec: UnitRecording, limits: dict[str, Limit], checks: dict | No
         jd(f"agree.{name}", float(z), "")
     if stability is not None:
         jd("tilt.stability", stability, "deg")
+    if rec.fixture is not None and "accel.G.0.0" in est:
+        gc = _try(notes, "case-frame gravity matrix", case_gravity, rec)
+        if gc is not None:
+            for i in range(3):
+                for j in range(3):
+                    out.parameters.append(Parameter(f"accel.G_case.{i}.{j}", "host", float(gc.G[i, j]),
+                                                    float(gc.sigma[i, j]), ""))
     _verify(rec, st, jd, notes)
     _health(rec, st, static, jd)
     return out
@@ -266,7 +312,7 @@ def _verify(rec: UnitRecording, st: _Stream, jd: _Judge, notes: list[str]) -> No
             continue
         s = st.s[m]
         if w.kind == "verify_pose" and w.pose is not None:
-            r = Rotation.from_euler("XY", w.pose, degrees=True)  # intrinsic: Rx(outer)·Ry(inner)
+            r = _true_rotation(rec, w.pose)
             a = np.array([s["ax"].mean(), s["ay"].mean(), s["az"].mean()], dtype=float)
             exp = calib.expected_roll_pitch(r)
             rr = np.radians(s["roll"].astype(float))  # circular mean: -z up reads roll near ±180

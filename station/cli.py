@@ -48,6 +48,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--station", default="station-1", dest="station_name")
     r.add_argument("--bay", default="bay-1")
     r.add_argument("--fixture-id", default=None)
+    r.add_argument("--fixture-model", default=None, metavar="FILE",
+                   help="the fixture model (JSON) to calibrate the case frame with, instead of the records store's "
+                        "latest for the fixture id; with --sim, 'truth' gives the simulated fixture's own")
+    r.add_argument("--fixture-seed", type=int, default=None,
+                   help="--sim: a realistic fixture drawn from this seed (level error, offsets, mounts, ring-down)")
     r.add_argument("--json", action="store_true", help="print one JSON result instead of tables")
     r.add_argument("--no-records", action="store_true", help="do not write to the records store")
     _common(r)

@@ -57,6 +57,11 @@ async def run_command(args, plan) -> int:
                     return EXIT_USAGE
             else:
                 endpoints = BayEndpoints(args.gimbal, list(args.unit), list(args.serial))
+            try:
+                fixture = _fixture_model(args, sim)
+            except ValueError as exc:
+                print(f"station: --fixture-model: {exc}", file=sys.stderr)
+                return EXIT_USAGE
             if ctl.signals_seen:
                 print("station: interrupted before anything moved", file=sys.stderr)
                 return 130
@@ -75,7 +80,7 @@ async def run_command(args, plan) -> int:
                 return EXIT_USAGE
             observers = [ctl.observer] + ([] if args.json else [progress_observer(plan, sys.stderr)])
             wall0 = time.monotonic()
-            result = await ctl.run(plan, endpoints, info, data_dir(args), writer, args.speed, observers)
+            result = await ctl.run(plan, endpoints, info, data_dir(args), writer, args.speed, observers, fixture)
             wall = time.monotonic() - wall0
     finally:
         if sim is not None:
@@ -106,6 +111,20 @@ def _refused_serials(writer, serials: list[str], recipe: str) -> list[str]:
     return out
 
 
+def _fixture_model(args, sim):
+    """--fixture-model: a file, or (--sim) the simulated fixture's truth; None: the records store's latest."""
+    from station.fixture_use import from_file, from_sim_truth
+
+    given = getattr(args, "fixture_model", None)
+    if given is None:
+        return None
+    if given == "truth":
+        if sim is None:
+            raise ValueError("'truth' is only known of a simulated bay (--sim)")
+        return from_sim_truth(sim.fixture.truth())
+    return from_file(given)
+
+
 async def _start_sim(args):
     from fixtures.bay import BaySettings, SimBay  # the simulator is imported only when asked for
     from fixtures.cli import parse_defects
@@ -117,7 +136,7 @@ async def _start_sim(args):
     except Exception as exc:
         raise ValueError(str(exc)) from exc
     settings = BaySettings(units=args.sim, speed=args.speed, seed=args.seed, defects=defects, modbus_port=0,
-                           serials=list(args.serial) or None)
+                           serials=list(args.serial) or None, fixture_seed=getattr(args, "fixture_seed", None))
     bay = await SimBay(settings).start()
     ep = bay.endpoints()
     return bay, BayEndpoints(f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}",
@@ -189,10 +208,10 @@ class _Control:
                 break
         bus.unsubscribe(sub)  # the samples that follow are not the journal's business
 
-    async def run(self, plan, endpoints, info, data_dir, writer, speed, observers) -> PlateResult:
+    async def run(self, plan, endpoints, info, data_dir, writer, speed, observers, fixture=None) -> PlateResult:
         try:
             result = await run_plate(plan, endpoints, info, data_dir, writer, time_scale=speed,
-                                     observers=observers, on_engine=self.on_engine)
+                                     observers=observers, on_engine=self.on_engine, fixture=fixture)
         except BaseException:
             if not self.started:
                 self.journal.end(self.bay)  # nothing moved and no unit was touched: no attempt to record

@@ -46,6 +46,14 @@ class RunGimbal(GimbalDriver):
     skips parking and goes straight on to restoring the units."""
 
     hurried = False
+    compensate = None  # a station.calib.fixture.FixtureModel: absolute poses go out through its command()
+
+    async def move(self, outer=None, inner=None, *, relative: bool = False, **kw):
+        # a pose of the plate (Rx(outer)·Ry(inner)) becomes the encoder angles that make it on this fixture:
+        # encoder offsets and level error compensated as far as two axes can (docs/calibration-math.md)
+        if self.compensate is not None and outer is not None and inner is not None and not relative:
+            outer, inner = self.compensate.command(outer, inner)
+        return await super().move(outer, inner, relative=relative, **kw)
 
     async def move_axes(self, targets, **kw):
         if self.hurried:
@@ -74,9 +82,11 @@ def _utc(ts: float) -> dt.datetime:
 
 async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: Path, writer=None,
                     time_scale: float = 1.0, observers: list | None = None,
-                    on_engine=None) -> PlateResult:
+                    on_engine=None, fixture=None) -> PlateResult:
     """Run `plan` on one plate. `observers` are callables taking a DocumentBus (e.g. a progress view)
-    and returning a task; `on_engine` receives the engine as soon as it exists (for abort/e-stop)."""
+    and returning a task; `on_engine` receives the engine as soon as it exists (for abort/e-stop).
+    `fixture` (station.fixture_use.FixtureUse) is the fixture model a case-frame calibration uses; None: the
+    records store's latest for the fixture id, else an ideal one."""
     bus = DocumentBus()
     runs_dir = data_dir / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
@@ -86,6 +96,9 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
                       expected_serial=(bay.serials[i] if i < len(bay.serials) else None) or None)
              for i, port in enumerate(bay.unit_ports)]
     engine = Engine(plan, gimbal, slots, info, bus, time_scale)
+    engine.fixture = _fixture_for(plan, info, writer, fixture)
+    if engine.fixture is not None and not engine.fixture.ideal:
+        gimbal.compensate = engine.fixture.fixture_model()
     mcap_path = runs_dir / f"{stamp}_{info.bay}_{engine.run_uid[:8]}.mcap"
     # samples as columnar blocks (lossless, cheap) plus every 10th as its own message for Foxglove's plots
     recorder = McapRecorder(mcap_path, sample_blocks=True)
@@ -109,11 +122,30 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
     if writer is not None:
         for slot in slots:
             if slot.serial or slot.expected_serial:
-                result.stored.append(writer.write_run(run_record(plan, info, report, slot, result)))
+                version = getattr(engine.fixture, "version", None)
+                result.stored.append(writer.write_run(run_record(plan, info, report, slot, result, version)))
     return result
 
 
-def run_record(plan: Plan, info: StationInfo, report: RunReport, slot: UnitSlot, result: PlateResult):
+def _fixture_for(plan: Plan, info: StationInfo, writer, given):
+    """The model a case-frame plan calibrates with; None for a fixture-frame plan (today's behaviour)."""
+    from station.fixture_use import FixtureUse, from_store
+
+    if plan.settings.get("calibration_frame", "fixture") != "case":
+        return None
+    if given is not None:
+        return given
+    store = getattr(writer, "local", writer)
+    try:
+        found = from_store(store, info.fixture_id) if hasattr(store, "latest_fixture_model") else None
+    except Exception as exc:  # an unreadable store: say so, calibrate with the ideal model
+        log.warning("fixture model of %s not read: %s", info.fixture_id, exc)
+        found = None
+    return found or FixtureUse()
+
+
+def run_record(plan: Plan, info: StationInfo, report: RunReport, slot: UnitSlot, result: PlateResult,
+               fixture_model_version: int | None = None):
     from db.models import Measurement, Parameter, RunRecord
 
     def finite(v):
@@ -124,7 +156,8 @@ def run_record(plan: Plan, info: StationInfo, report: RunReport, slot: UnitSlot,
         bay=info.bay, slot=slot.slot + 1, operator=info.operator, recipe_name=plan.recipe_name,
         recipe_version=plan.recipe_version, recipe_sha256=plan.recipe_sha256,
         software_version=info.software_version or __version__, fixture_id=info.fixture_id,
-        started_at=_utc(report.started), ended_at=_utc(report.ended), outcome=str(slot.outcome),
+        fixture_model_version=fixture_model_version, started_at=_utc(report.started), ended_at=_utc(report.ended),
+        outcome=str(slot.outcome),
         failure_code=(slot.failure_code or None) and slot.failure_code[:64], failure_message=slot.failure_message,
         mcap_path=str(result.mcap_path), mcap_sha256=result.mcap_sha256, mcap_size=result.mcap_size,
         measurements=[Measurement(name=m.name, value=finite(m.value), unit=m.unit[:32], low=m.low, high=m.high,

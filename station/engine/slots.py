@@ -29,6 +29,8 @@ class UnitSlot:
     previous_cal: dict | None = None
     unit_cal: dict | None = None
     stored_cal: dict | None = None
+    written_cal: dict | None = None  # the case-frame set the host wrote (read back from RAM), if any
+    cal_written_tick: int | None = None  # the unit's tick when it was written (its filter settles after it)
     saved: bool = False
     opened: bool = False  # the driver's port is open (closed again by cleanup)
     measurements: list[Measurement] = field(default_factory=list)

@@ -16,6 +16,7 @@ import numpy as np
 
 from station import analysis
 from station import mcap_recorder as layout
+from station.analysis import FACE_PHASES
 from station.devices.gimbal_profile import GimbalLatched
 from station.devices.unit import UnitError, UnitPortInUse, UnitTimeout
 from station.engine import documents as docs
@@ -24,7 +25,7 @@ from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
 from station.engine.worker_init import worker_init
 from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
-from station.results import Outcome, first_failure, judge
+from station.results import Outcome, Parameter, first_failure, judge
 
 log = logging.getLogger(__name__)
 STREAM_CONTENT = Content.RAW | Content.CAL | Content.EULER
@@ -152,14 +153,27 @@ class UnitSteps:
         self._emit(slot, "calibration", [{"which": "previous", **slot.previous_cal}])
 
     # ---- calibration ---------------------------------------------------------------------------------
-    async def calibrate(self, step: Calibrate) -> None:
-        await self._each(lambda s: self._calibrate_one(s, step))
+    @property
+    def fixture(self):
+        """The case-frame run's station.fixture_use.FixtureUse; None when the plan calibrates in the fixture
+        frame (today's behaviour)."""
+        return getattr(self.e, "fixture", None)
 
-    async def _calibrate_one(self, slot: UnitSlot, step: Calibrate) -> None:
+    async def calibrate(self, step: Calibrate) -> None:
+        pose = None
+        if step.phase in FACE_PHASES:  # pass 2's true gravity comes from the fixture model at this pose
+            status = await self.e.gimbal.read()
+            pose = (status.outer.position, status.inner.position)
+        await self._each(lambda s: self._calibrate_one(s, step, pose))
+        if step.phase == "face-pass2" and self.fixture is not None:
+            done = [s for s in self.active if s.written_cal is None and _pass2_complete(s)]
+            await self._each(self._write_case_cal, done)
+
+    async def _calibrate_one(self, slot: UnitSlot, step: Calibrate, pose=None) -> None:
         for attempt in range(2):
             ev = await slot.driver.calibrate()
             window = analysis.Window("calibrate", ev.first_tick, ev.first_tick + max(ev.count, 1) - 1,
-                                     phase=step.phase, face=step.face, result=ev.result)
+                                     phase=step.phase, face=step.face, result=ev.result, pose=pose)
             slot.windows.append(window)
             self._emit(slot, "windows", [_window_dict(window)])
             if ev.result == CalResult.OK:
@@ -174,6 +188,34 @@ class UnitSteps:
             slot.fail(Outcome.FAIL, f"CAL_{name}", f"{where}: the unit rejected the calibration command "
                       f"({name.lower().replace('_', ' ')})")
             return
+
+    async def _write_case_cal(self, slot: UnitSlot) -> None:
+        """After the firmware's pass 2: the host's case-frame gravity matrix from the same captures and the
+        model's true orientations, written to the unit's RAM (so verification sees it and SAVE stores it) and
+        read back."""
+        last = max(w.last_tick for w in slot.windows if w.kind == "calibrate")
+        await self._wait_for_ticks({slot.slot: last})
+        drv = slot.driver
+        slot.unit_cal = _values(await drv.get_cal(0))  # the firmware's own set, fixture frame
+        self._emit(slot, "calibration", [{"which": "unit", **slot.unit_cal}])
+        rec = self.recording(slot)
+        try:
+            gm = await asyncio.to_thread(analysis.case_gravity, rec)
+        except (ValueError, KeyError, np.linalg.LinAlgError) as exc:
+            slot.fail(Outcome.FAIL, "CASE_FRAME", f"the case-frame gravity matrix cannot be computed: {exc}")
+            return
+        want = {**slot.unit_cal, "accel_matrix": [float(x) for x in gm.G.ravel()]}
+        await drv.unlock()
+        await drv.set_cal(want)
+        back = _values(await drv.get_cal(0))
+        if not all(np.array_equal(np.float32(back[k]), np.float32(v)) for k, v in want.items()):
+            slot.fail(Outcome.FAIL, "CASE_FRAME", "the unit did not take the case-frame calibration "
+                      "(read back differs from what was written)")
+            return
+        slot.written_cal = back
+        st = await drv.status()
+        slot.cal_written_tick = drv.samples.unwrap(st.tick)
+        self._emit(slot, "calibration", [{"which": "case", **back}])
 
     # ---- verification captures -----------------------------------------------------------------------
     async def verify_pose(self, step: VerifyPose) -> None:
@@ -253,6 +295,8 @@ class UnitSteps:
             result = await asyncio.to_thread(analysis.analyze_unit, *args)
         log.info("unit %s analysed in %.2f s", slot.name, time.monotonic() - t0)
         slot.parameters, slot.notes = list(result.parameters), list(result.notes)
+        if self.fixture is not None:
+            slot.notes.insert(0, self.fixture.note)
         slot.measurements = [m for m in result.measurements if m.name != "readback.match"]
         self._emit(slot, "parameters", [p.to_dict() for p in slot.parameters])
         self._emit(slot, "measurements", [m.to_dict() for m in slot.measurements])
@@ -262,8 +306,10 @@ class UnitSteps:
                       f"[{_fmt(bad.low)}, {_fmt(bad.high)}]")
 
     def recording(self, slot: UnitSlot) -> analysis.UnitRecording:
+        fx = self.fixture
         return analysis.UnitRecording(slot.name, slot.samples(), list(slot.windows), slot.unit_cal or {},
-                                      slot.stored_cal, slot.previous_cal, link_summary(slot.driver))
+                                      slot.stored_cal, slot.previous_cal, link_summary(slot.driver),
+                                      fixture=None if fx is None else fx.model, slot=slot.slot)
 
     async def save(self) -> None:
         await self._each(self._judge)
@@ -279,7 +325,13 @@ class UnitSteps:
     async def _read_back_one(self, slot: UnitSlot) -> None:
         slot.stored_cal = _values(await slot.driver.get_cal(1))
         self._emit(slot, "calibration", [{"which": "stored", **slot.stored_cal}])
-        same = all(np.array_equal(np.float32(slot.stored_cal[k]), np.float32(v)) for k, v in slot.unit_cal.items())
+        wrote = slot.written_cal or slot.unit_cal  # the case-frame set, or the firmware's own
+        same = all(np.array_equal(np.float32(slot.stored_cal[k]), np.float32(v)) for k, v in wrote.items())
+        g = np.asarray(slot.stored_cal["accel_matrix"], dtype=float).reshape(3, 3)
+        stored = [Parameter(f"accel.G_stored.{i}.{j}", "unit", float(g[i, j]), None, "")
+                  for i in range(3) for j in range(3)]
+        slot.parameters.extend(stored)
+        self._emit(slot, "parameters", [p.to_dict() for p in stored])
         m = judge("readback.match", 1.0 if same else 0.0, "", 1.0, 1.0)
         slot.measurements.append(m)
         self._emit(slot, "measurements", [m.to_dict()])
@@ -430,4 +482,12 @@ def _fmt(v) -> str:
 def _filter_settled_tick(slot: UnitSlot) -> int:
     """The first tick at which the unit's attitude filter has settled after its last calibration command."""
     last = max((w.last_tick for w in slot.windows if w.kind == "calibrate"), default=None)
+    if slot.cal_written_tick is not None:  # the case-frame set written after pass 2 is a step of its own
+        last = max(last or -1, slot.cal_written_tick)
     return -1 if last is None else last + 1 + round(FILTER_SETTLE_S * TICK_HZ)
+
+
+def _pass2_complete(slot: UnitSlot) -> bool:
+    ok = [w for w in slot.windows if w.kind == "calibrate" and w.phase == "face-pass2"
+          and w.result in (None, int(CalResult.OK))]
+    return len(ok) >= len(FACES)

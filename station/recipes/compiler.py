@@ -57,6 +57,7 @@ def compile_recipe(path: str | Path, motion_profile: MotionProfile | None = None
             "motion_optimise": rf.motion.optimise,
             "mirror_poses": rf.motion.mirror_poses,  # the bound (predict.least_motion) uses the same poses
             "on_preflight_failure": rf.plate.on_preflight_failure,
+            "calibration_frame": rf.calibration.frame,
         },
     )
     return plan, c.warnings + warnings

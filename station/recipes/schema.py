@@ -90,6 +90,13 @@ class PlateSection(Strict):
     on_preflight_failure: Literal["continue", "refuse"] = "continue"
 
 
+class CalibrationSection(Strict):
+    # "case": the host computes the gravity matrix in the unit's own case frame from the fixture model's true
+    # orientations and writes it before SAVE (docs/calibration-math.md); "fixture": the firmware's own matrix,
+    # referred to the nominal face vectors, i.e. to the fixture's frame (the behaviour before fixture models)
+    frame: Literal["case", "fixture"] = "fixture"  # "case" once verified on the full plate tests (see report)
+
+
 class LimitModel(Strict):
     low: float | None = None
     high: float | None = None
@@ -209,5 +216,6 @@ class RecipeFile(Strict):
     stream: StreamSection
     checks: ChecksSection = ChecksSection()
     plate: PlateSection = PlateSection()
+    calibration: CalibrationSection = CalibrationSection()
     limits: dict[str, LimitModel]
     steps: Annotated[list[StepModel], Field(min_length=1)]

@@ -1,0 +1,63 @@
+"""Which fixture model a run calibrates with, and where it came from: the records store's latest version for the
+bay's fixture id, a model file (`station run --fixture-model FILE`), the simulated bay's truth, or none (an
+ideal model, said so in each unit's notes). The model is station.calib.fixture.FixtureModel's dict."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from station.calib.fixture import FixtureModel
+
+
+@dataclass(frozen=True)
+class FixtureUse:
+    model: dict = field(default_factory=dict)  # FixtureModel.as_dict() (+ sigma, if characterised)
+    version: int | None = None  # the stored version (records store), None for a file, the sim or no model
+    source: str = "none"
+
+    @property
+    def ideal(self) -> bool:
+        return self.source == "none"
+
+    def fixture_model(self) -> FixtureModel:
+        return FixtureModel.from_dict(self.model)
+
+    @property
+    def note(self) -> str:
+        if self.ideal:
+            return "no fixture model: calibrated in the case frame of an ideal fixture (not characterised)"
+        v = f" v{self.version}" if self.version is not None else ""
+        return f"fixture model{v} from {self.source}"
+
+
+def from_file(path: str | Path) -> FixtureUse:
+    """A model file: JSON with FixtureModel's keys (what `station fixture show --json` prints under "model",
+    or that document itself)."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"fixture model {p}: {exc}") from None
+    if isinstance(data, dict) and isinstance(data.get("model"), dict):
+        data = data["model"]
+    if not isinstance(data, dict):
+        raise ValueError(f"fixture model {p}: expected a JSON object")
+    try:
+        FixtureModel.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"fixture model {p}: {exc}") from None
+    return FixtureUse(dict(data), None, f"file {p}")
+
+
+def from_store(store, fixture_id: str) -> FixtureUse | None:
+    row = store.latest_fixture_model(fixture_id) if store is not None else None
+    return None if row is None else FixtureUse(row["model"], row["version"], f"records store ({fixture_id})")
+
+
+def from_sim_truth(truth: dict) -> FixtureUse:
+    """The simulated bay's true fixture (fixtures.fixture.FixtureModel.truth()): the accuracy benchmark's
+    "given" model, the best a characterisation could find."""
+    keys = ("level_x_deg", "level_y_deg", "outer_offset_deg", "inner_offset_deg", "nonorth_deg", "mounts_deg")
+    return FixtureUse({k: truth[k] for k in keys}, None, f"the simulated bay's truth ({truth.get('source')})")
