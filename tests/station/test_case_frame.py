@@ -18,7 +18,7 @@ def _level_error(matrix: np.ndarray, cal, truth: dict) -> float:
 
 
 def test_case_frame_plate_with_the_true_fixture_model(tmp_path):
-    result, bay = asyncio.run(asyncio.wait_for(_fixture_plate(tmp_path, 8.0, 41, 7301, "case", units=3), 600))
+    result, bay = asyncio.run(asyncio.wait_for(_fixture_plate(tmp_path, 4.0, 41, 7301, "case", units=3), 600))
     case_errs, fw_errs = [], []
     for slot, unit in zip(result.report.slots, bay.units, strict=True):
         assert slot.outcome == "PASS", (slot.failure_code, slot.failure_message)
