@@ -189,8 +189,9 @@ def case_gravity(rec: UnitRecording) -> calib.GravityMatrix:
     notes: list[str] = []
     st = _Stream(rec)
     _, _, faces = _captures(rec, st, notes)
-    if len(faces["face-pass2"]) != 6 or len(faces["face-pass1"]) != 6:
-        raise ValueError(f"pass 2 has {sorted(faces['face-pass2'])}: all six faces are needed")
+    for phase in FACE_PHASES:
+        if len(faces[phase]) != 6:
+            raise ValueError(f"{phase} has {sorted(faces[phase])}: all six faces are needed")
     poses = {w.face or calib.detect_face(st.capture(w).accel.mean(axis=0)): w.pose for w in rec.windows
              if w.kind == "calibrate" and w.phase == "face-pass2" and _ok(w)}
     if set(poses) != set(faces["face-pass2"]) or any(p is None for p in poses.values()):
@@ -202,6 +203,11 @@ def case_gravity(rec: UnitRecording) -> calib.GravityMatrix:
     from station.calib.fixture import estimate_case_gravity_matrix
 
     return estimate_case_gravity_matrix(faces["face-pass2"], bs, targets)
+
+
+def case_gravity_matrix(rec: UnitRecording) -> list[float]:
+    """case_gravity's matrix, row-major, as plain floats (it crosses the analysis worker's process boundary)."""
+    return [float(x) for x in case_gravity(rec).G.ravel()]
 
 
 def _true_rotation(rec: UnitRecording, pose: tuple[float, float]) -> Rotation:

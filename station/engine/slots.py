@@ -31,6 +31,7 @@ class UnitSlot:
     stored_cal: dict | None = None
     written_cal: dict | None = None  # the case-frame set the host wrote (read back from RAM), if any
     cal_written_tick: int | None = None  # the unit's tick when it was written (its filter settles after it)
+    case_error: str | None = None  # why the case-frame set could not be computed (fails the unit once judged)
     saved: bool = False
     opened: bool = False  # the driver's port is open (closed again by cleanup)
     measurements: list[Measurement] = field(default_factory=list)

@@ -200,11 +200,12 @@ class UnitSteps:
         self._emit(slot, "calibration", [{"which": "unit", **slot.unit_cal}])
         rec = self.recording(slot)
         try:
-            gm = await asyncio.to_thread(analysis.case_gravity, rec)
+            g = await self._off_loop(analysis.case_gravity_matrix, rec)
         except (ValueError, KeyError, np.linalg.LinAlgError) as exc:
-            slot.fail(Outcome.FAIL, "CASE_FRAME", f"the case-frame gravity matrix cannot be computed: {exc}")
+            # failed after judging, so a reason the analysis finds (a lost capture, say) is the one that counts
+            slot.case_error = f"the case-frame gravity matrix cannot be computed: {exc}"
             return
-        want = {**slot.unit_cal, "accel_matrix": [float(x) for x in gm.G.ravel()]}
+        want = {**slot.unit_cal, "accel_matrix": g}
         await drv.unlock()
         await drv.set_cal(want)
         back = _values(await drv.get_cal(0))
@@ -216,6 +217,17 @@ class UnitSteps:
         st = await drv.status()
         slot.cal_written_tick = drv.samples.unwrap(st.tick)
         self._emit(slot, "calibration", [{"which": "case", **back}])
+
+    async def _off_loop(self, fn, *args):
+        """Seconds of numpy in the analysis worker (in a thread its GIL would starve the other units' links)."""
+        if self._pool is not None:
+            try:
+                return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+            except BrokenProcessPool as exc:
+                log.warning("analysis worker unusable (%s); analysing in a thread", exc)
+                _discard_shared_pool(self._pool)
+                self._pool = None
+        return await asyncio.to_thread(fn, *args)
 
     # ---- verification captures -----------------------------------------------------------------------
     async def verify_pose(self, step: VerifyPose) -> None:
@@ -304,6 +316,8 @@ class UnitSteps:
         if bad is not None:
             slot.fail(Outcome.FAIL, bad.name, f"{bad.name} = {_fmt(bad.value)} {bad.unit} is outside "
                       f"[{_fmt(bad.low)}, {_fmt(bad.high)}]")
+        if slot.case_error:
+            slot.fail(Outcome.FAIL, "CASE_FRAME", slot.case_error)
 
     def recording(self, slot: UnitSlot) -> analysis.UnitRecording:
         fx = self.fixture

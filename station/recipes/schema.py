@@ -94,7 +94,7 @@ class CalibrationSection(Strict):
     # "case": the host computes the gravity matrix in the unit's own case frame from the fixture model's true
     # orientations and writes it before SAVE (docs/calibration-math.md); "fixture": the firmware's own matrix,
     # referred to the nominal face vectors, i.e. to the fixture's frame (the behaviour before fixture models)
-    frame: Literal["case", "fixture"] = "fixture"  # "case" once verified on the full plate tests (see report)
+    frame: Literal["case", "fixture"] = "fixture"  # "case" once the plate tests pass with it (see docs)
 
 
 class LimitModel(Strict):
