@@ -1,0 +1,395 @@
+"""`station fixture characterise|check`: measure a bay's fixture with reference units, and check it later.
+
+characterise: every pose of CHAR_POSES (the faces, the (180, 180) reversal, diagonals), each approached from
+below on both axes so that the backlash is one constant side of each zero offset; then the technician re-seats
+every reference unit 180° in its slot (with --sim, the simulator does) and the poses run again. The fit is
+station.calib.fixture_fit's; the captures are kept as the model's recording (JSON).
+check: CHECK_POSES once, each capture's gravity direction against the model's prediction (docs/operations.md).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import hashlib
+import json
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from station.calib.fixture import FixtureModel
+from station.calib.fixture_fit import RefCapture, characterise, predict
+
+# +z and its (180, 180) reversal, -z both ways, ±y and ±x up, and two diagonals: every parameter of
+# fixture_fit is observable from these (with one reference unit per slot, docs/calibration-math.md)
+CHAR_POSES = [(0, 0), (180, 180), (90, 0), (270, 0), (0, 90), (0, 270), (180, 0), (90, 90), (45, 45), (135, -45)]
+CHECK_POSES = [(0, 0), (180, 180), (90, 0), (270, 0), (0, 90), (0, 270)]
+APPROACH_DEG = 3.0  # every pose from 3° below on both axes
+SETTLE_S = 0.5  # the recipe's settle: covers a realistic fixture's ring-down (tests/fixtures)
+CAPTURE_S = 2.0
+CHECK_LIMIT_DEG = 0.02  # the RMS of a check's residuals; 2 s captures have about 0.012° of noise each
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class FixtureRunError(Exception):
+    """A characterisation or check that cannot go on: one line for the technician."""
+
+
+def add_characterise_parsers(fixture_sub) -> None:
+    """`characterise` and `check` under `station fixture` (station/fixture_cli.py)."""
+    c = fixture_sub.add_parser("characterise", help="measure the fixture with reference units (the fixture model)")
+    _bay_args(c)
+    c.add_argument("--out", metavar="FILE", help="also write the model as JSON to FILE")
+    c.set_defaults(func=lambda a: _main(a, _characterise))
+    k = fixture_sub.add_parser("check", help="compare the fixture with its latest model (reference unit)")
+    _bay_args(k)
+    k.add_argument("--model", metavar="FILE", help="check against this model file instead of the store's latest")
+    k.add_argument("--limit", type=float, default=CHECK_LIMIT_DEG, metavar="DEG",
+                   help=f"largest RMS of the residuals that passes (default {CHECK_LIMIT_DEG}°)")
+    k.set_defaults(func=lambda a: _main(a, _check))
+
+
+def _bay_args(p) -> None:
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--sim", type=int, metavar="N", help="an in-process simulated bay of N reference units")
+    where.add_argument("--gimbal", metavar="URL", help="tcp://HOST:PORT or rtu:///dev/ttyX?baud=115200")
+    p.add_argument("--unit", action="append", default=[], metavar="PORT", help="a reference unit's port, per slot")
+    p.add_argument("--slot", action="append", type=int, default=[], metavar="N",
+                   help="the 1-based slot of each --unit (default 1, 2, ...)")
+    p.add_argument("--fixture-id", default=None, help="the fixture's name in the records (default: the bay's)")
+    p.add_argument("--bay", default="bay-1")
+    p.add_argument("--technician", default=os.environ.get("USER", "technician"))
+    p.add_argument("--speed", type=float, default=1.0, help="simulator speed (as for station run)")
+    p.add_argument("--seed", type=int, default=1, help="--sim: the units' seed")
+    p.add_argument("--fixture-seed", type=int, default=None, help="--sim: a realistic fixture from this seed")
+    p.add_argument("--fixture-drift", type=float, default=0.0, metavar="DEG_PER_HOUR",
+                   help="--sim: the base's level drifts at this rate")
+    p.add_argument("--fixture-drift-max", type=float, default=None, metavar="DEG", help="--sim: up to this much")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-records", action="store_true", help="do not write to the records store")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--db", default=None)
+
+
+def _main(args, fn) -> int:
+    if args.speed < 1.0:
+        return _fail("--speed must be >= 1")
+    if args.gimbal and not args.unit:
+        return _fail("--gimbal needs at least one --unit PORT (a reference unit)")
+    n = args.sim if args.sim is not None else len(args.unit)
+    if args.sim is not None and not 1 <= args.sim <= 8:
+        return _fail("--sim takes 1 to 8 units")
+    slots = [s - 1 for s in args.slot] or list(range(n))
+    if len(slots) != n or len(set(slots)) != n or min(slots) < 0:
+        return _fail(f"--slot: give one distinct slot (1-based) per reference unit, got {args.slot}")
+    try:
+        return asyncio.run(fn(args, slots))
+    except FixtureRunError as exc:
+        return _fail(str(exc))
+
+
+def _fail(msg: str, rc: int = EXIT_USAGE) -> int:
+    print(f"station: fixture: {msg}", file=sys.stderr)
+    return rc
+
+
+def _store(args):
+    if args.no_records:
+        return None
+    from db.store import RecordStore
+    from station.cli import db_url
+
+    return RecordStore(db_url(args))
+
+
+def _fixture_id(args) -> str:
+    return args.fixture_id or (f"sim-{args.bay}" if args.sim is not None else args.bay)
+
+
+# ---- the bay ---------------------------------------------------------------------------------------------
+@dataclass
+class Ref:
+    serial: str
+    slot: int
+    driver: object
+
+
+class Session:
+    """The gimbal and the reference units, over the ordinary drivers (or an in-process simulated bay)."""
+
+    def __init__(self, args, slots: list[int]) -> None:
+        self.args, self.slots, self.speed = args, slots, args.speed
+        self.sim = None
+        self.gimbal = None
+        self.refs: list[Ref] = []
+
+    async def __aenter__(self) -> Session:
+        from station.devices.gimbal import GimbalDriver
+        from station.devices.gimbal_profile import GimbalError
+        from station.devices.unit import UnitDriver, UnitError
+        from station.protocol.messages import Content
+
+        a = self.args
+        if a.sim is not None:
+            url, ports = await self._start_sim()
+        else:
+            url, ports = a.gimbal, list(a.unit)
+        try:
+            self.gimbal = GimbalDriver(url)
+            await self.gimbal.connect()
+            st = await self.gimbal.read()
+            if st.latched:
+                raise FixtureRunError(f"the gimbal holds {st.latched}: a technician clears it first "
+                                      "(station gimbal clear)")
+            await self.gimbal.enable()
+            for port, slot in zip(ports, self.slots, strict=True):
+                drv = await UnitDriver(port, time_scale=self.speed).open()
+                self.refs.append(Ref((await drv.identify()).serial, slot, drv))
+                await drv.stream_start(500, int(Content.CAL))
+        except (GimbalError, UnitError, ValueError) as exc:
+            await self.__aexit__()
+            raise FixtureRunError(str(exc)) from None
+        except BaseException:
+            await self.__aexit__()
+            raise
+        return self
+
+    async def _start_sim(self) -> tuple[str, list[str]]:
+        from fixtures.bay import BaySettings, SimBay  # the simulator, only when asked for
+        from fixtures.reference import make_reference, seat
+
+        a = self.args
+        try:
+            settings = BaySettings(units=len(self.slots), speed=a.speed, seed=a.seed, modbus_port=0,
+                                   fixture_seed=a.fixture_seed, fixture_drift_deg_per_hour=a.fixture_drift,
+                                   fixture_drift_max_deg=a.fixture_drift_max)
+        except ValueError as exc:
+            raise FixtureRunError(str(exc)) from None
+        self.sim = await SimBay(settings).start()
+        for u, slot in zip(self.sim.units, self.slots, strict=True):
+            make_reference(u)
+            seat(u, self.sim.fixture, slot, 0.0)
+        self._seat = seat
+        ep = self.sim.endpoints()
+        return f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}", [u.port.path for u in self.sim.units]
+
+    async def __aexit__(self, *exc) -> None:
+        for r in self.refs:
+            try:
+                await r.driver.stream_stop()
+            except Exception:  # a unit that does not answer any more: close it all the same
+                pass
+            await r.driver.close()
+        if self.gimbal is not None:
+            try:
+                await self.gimbal.move_to(0.0, 0.0, velocity=90.0, accel=360.0)  # park
+            except Exception:
+                pass
+            await self.gimbal.close()
+        if self.sim is not None:
+            await self.sim.stop()
+
+    async def sleep(self, sim_s: float) -> None:
+        await asyncio.sleep(sim_s / self.speed)
+
+    async def pose(self, outer: float, inner: float) -> None:
+        await self.gimbal.move_to(outer - APPROACH_DEG, inner - APPROACH_DEG, velocity=180.0, accel=360.0)
+        await self.gimbal.move_to(outer, inner, velocity=180.0, accel=360.0)
+        await self.sleep(SETTLE_S)
+
+    async def capture(self, outer: float, inner: float, seat_deg: float) -> list[RefCapture]:
+        n = round(CAPTURE_S * 500)
+        firsts = {}
+        for r in self.refs:
+            st = await r.driver.status()
+            firsts[r.serial] = r.driver.samples.unwrap(st.tick) + 1
+        await self.sleep(CAPTURE_S)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 5.0 + CAPTURE_S / self.speed
+        out = []
+        for r in self.refs:
+            while True:
+                rec = r.driver.samples.window(firsts[r.serial], firsts[r.serial] + n)
+                if len(rec) >= n or loop.time() > deadline:
+                    break
+                await asyncio.sleep(0.02)
+            if len(rec) < n // 2:
+                raise FixtureRunError(f"slot {r.slot + 1} ({r.serial}): samples stopped arriving")
+            a = np.stack([rec["ax"], rec["ay"], rec["az"]], axis=1).astype(float)
+            out.append(RefCapture(r.slot, outer, inner, a.mean(axis=0), a.std(axis=0, ddof=1) / np.sqrt(len(a)),
+                                  seat_deg, r.serial))
+        return out
+
+    async def run_poses(self, poses, seat_deg: float, progress) -> list[RefCapture]:
+        caps = []
+        for k, (o, i) in enumerate(poses):
+            await self.pose(o, i)
+            caps += await self.capture(o, i, seat_deg)
+            progress(f"seat {seat_deg:g}°, pose {k + 1}/{len(poses)} ({o:g}, {i:g})")
+        return caps
+
+    async def reseat(self, seat_deg: float) -> None:
+        """The technician turns every reference unit in its slot (with --sim, the simulator does)."""
+        where = ", ".join(str(r.slot + 1) for r in self.refs)
+        if self.sim is not None:
+            for r in self.refs:
+                self._seat(self.sim.unit(r.serial), self.sim.fixture, r.slot, seat_deg)
+            return
+        await self.gimbal.move_to(0.0, 0.0, velocity=90.0, accel=360.0)
+        msg = f"turn the reference unit 180° in slot {where} (its cable stays plugged in) and press Enter: "
+        try:
+            await asyncio.to_thread(input, msg)
+        except EOFError:
+            raise FixtureRunError("no technician to re-seat the reference unit (stdin closed)") from None
+
+
+def _recording(args, kind: str, payload: dict) -> tuple[Path, str]:
+    from station.cli import data_dir
+
+    d = data_dir(args) / "fixture"
+    d.mkdir(parents=True, exist_ok=True)
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    path = d / f"{stamp}_{_fixture_id(args)}_{kind}.json"
+    body = json.dumps(payload, indent=1, default=float).encode()
+    path.write_bytes(body)
+    return path, hashlib.sha256(body).hexdigest()
+
+
+def _caps_json(caps: list[RefCapture]) -> list[dict]:
+    return [{"slot": c.slot, "unit": c.unit, "outer": c.outer, "inner": c.inner, "seat_deg": c.seat_deg,
+             "accel": np.asarray(c.accel).tolist(), "sigma": np.asarray(c.sigma).tolist()} for c in caps]
+
+
+def _progress(args):
+    return (lambda _msg: None) if args.json else (lambda msg: print(f"  {msg}", file=sys.stderr))
+
+
+# ---- characterise ----------------------------------------------------------------------------------------
+async def _characterise(args, slots: list[int]) -> int:
+    store = _store(args)
+    try:
+        async with Session(args, slots) as s:
+            caps = await s.run_poses(CHAR_POSES, 0.0, _progress(args))
+            await s.reseat(180.0)
+            caps += await s.run_poses(CHAR_POSES, 180.0, _progress(args))
+            if s.sim is not None:
+                await s.reseat(0.0)
+        fit = characterise(caps)
+        model = model_document(fit, _fixture_id(args), args.technician, slots)
+        path, sha = _recording(args, "characterise", {"fixture_id": _fixture_id(args), "poses": CHAR_POSES,
+                                                      "captures": _caps_json(caps), "model": model})
+        if store is not None:
+            model["version"] = store.add_fixture_model(_fixture_id(args), model, args.technician, str(path), sha)
+        if args.out:
+            Path(args.out).write_text(json.dumps(model, indent=1))
+    finally:
+        if store is not None:
+            store.close()
+    if args.json:
+        print(json.dumps(model, indent=1))
+    else:
+        _print_model(model, path)
+    if s.sim is None:
+        print("station: fixture: turn the reference unit back to its usual seat", file=sys.stderr)
+    return EXIT_OK
+
+
+def model_document(fit, fixture_id: str, made_by: str, slots: list[int]) -> dict:
+    """The fixture model as stored and written: the geometry, each parameter with σ, what is unobservable, and
+    the reference units' own tilts (a check predicts their readings with them)."""
+    return {"fixture_id": fixture_id, "made_by": made_by, "made_at": dt.datetime.now(dt.UTC).isoformat(),
+            "model": fit.model.as_dict(), "slots": [s for s in slots],
+            "parameters": {k: {"value": float(e.value), "sigma": float(e.sigma)} for k, e in fit.parameters.items()},
+            "unobservable": dict(fit.unobservable),
+            "reference_units": {u: list(v) for u, v in fit.ref_tilt_deg.items()},
+            "chi2": fit.chi2, "dof": fit.dof, "residual_rms_deg": fit.residual_rms_deg}
+
+
+def _print_model(model: dict, path: Path) -> None:
+    print(f"fixture {model['fixture_id']}" + (f" — model version {model['version']}" if "version" in model else ""))
+    for name, e in model["parameters"].items():
+        print(f"  {name:<18} {e['value']:+.4f}° ± {e['sigma']:.4f}°")
+    for name, why in model["unobservable"].items():
+        print(f"  {name:<18} unobservable: {why}")
+    print(f"  residual RMS {model['residual_rms_deg']:.4f}°, χ²/dof {model['chi2'] / model['dof']:.2f}")
+    print(f"recording: {path}")
+
+
+# ---- check -----------------------------------------------------------------------------------------------
+def _latest(args, store) -> tuple[dict, int | None]:
+    if args.model:
+        try:
+            doc = json.loads(Path(args.model).read_text())
+        except (OSError, ValueError) as exc:
+            raise FixtureRunError(f"--model {args.model}: {exc}") from None
+        return doc, doc.get("version")
+    if store is None:
+        raise FixtureRunError("--no-records needs --model FILE: there is no store to take the latest model from")
+    rec = store.latest_fixture_model(_fixture_id(args))
+    if rec is None:
+        raise FixtureRunError(f"fixture {_fixture_id(args)} has no model yet: run station fixture characterise")
+    doc = rec if "reference_units" in rec else rec["model"]  # the record, or the document inside it
+    return doc, rec.get("version")
+
+
+def check_residuals(doc: dict, caps: list[RefCapture], limit_deg: float) -> dict:
+    """Each capture's angle between the gravity it read and the model's prediction; passes on the RMS."""
+    model = FixtureModel.from_dict(doc["model"])
+    refs = {u: np.asarray(v, dtype=float) for u, v in doc.get("reference_units", {}).items()}
+    stray = sorted({c.unit for c in caps} - set(refs))
+    if stray:
+        raise FixtureRunError(f"reference unit(s) {', '.join(stray)} are not in the model (characterised with "
+                              f"{', '.join(sorted(refs)) or 'none'})")
+    want = predict(model, refs, caps)
+    rows = []
+    for c, w in zip(caps, want, strict=True):
+        a = np.asarray(c.accel, dtype=float)
+        ang = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, w)), a @ w)))
+        sig = float(np.degrees(np.linalg.norm(np.asarray(c.sigma)) / np.linalg.norm(a)))
+        rows.append({"slot": c.slot + 1, "unit": c.unit, "outer": c.outer, "inner": c.inner,
+                     "residual_deg": ang, "sigma_deg": sig})
+    res = np.array([r["residual_deg"] for r in rows])
+    rms = float(np.sqrt(np.mean(res**2)))
+    return {"captures": rows, "rms_deg": rms, "max_deg": float(res.max()), "limit_deg": limit_deg,
+            "passed": bool(rms <= limit_deg)}
+
+
+async def _check(args, slots: list[int]) -> int:
+    store = _store(args)
+    try:
+        doc, version = _latest(args, store)
+        async with Session(args, slots) as s:
+            caps = await s.run_poses(CHECK_POSES, 0.0, _progress(args))
+        res = check_residuals(doc, caps, args.limit)
+        path, _ = _recording(args, "check", {"fixture_id": _fixture_id(args), "model_version": version,
+                                             "captures": _caps_json(caps), "residuals": res})
+        if store is not None:
+            store.add_fixture_check(_fixture_id(args), version, res["passed"], res, args.technician, str(path))
+    finally:
+        if store is not None:
+            store.close()
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        for r in res["captures"]:
+            print(f"  slot {r['slot']} {r['unit']} ({r['outer']:g}, {r['inner']:g}): {r['residual_deg']:.4f}°")
+        print(f"fixture {_fixture_id(args)}: check {'PASSED' if res['passed'] else 'FAILED'} — residual RMS "
+              f"{res['rms_deg']:.4f}° (limit {res['limit_deg']}°, max {res['max_deg']:.4f}°)")
+    return EXIT_OK if res["passed"] else EXIT_FAILED
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m station.fixture_run characterise|check ...`: the same commands as `station fixture ...`."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="station fixture")
+    add_characterise_parsers(p.add_subparsers(dest="fixture_cmd", required=True))
+    args = p.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
