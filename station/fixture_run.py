@@ -10,6 +10,7 @@ check: CHECK_POSES once, each capture's gravity direction against the model's pr
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime as dt
 import hashlib
 import json
@@ -130,15 +131,13 @@ class Session:
         from station.devices.gimbal import GimbalDriver
         from station.devices.gimbal_profile import GimbalError
         from station.devices.unit import UnitDriver, UnitError
-        from station.protocol.messages import Content
-
         a = self.args
         if a.sim is not None:
             url, ports = await self._start_sim()
         else:
             url, ports = a.gimbal, list(a.unit)
         try:
-            self.gimbal = GimbalDriver(url)
+            self.gimbal = GimbalDriver(url, time_scale=self.speed)
             await self.gimbal.connect()
             st = await self.gimbal.read()
             if st.latched:
@@ -148,7 +147,6 @@ class Session:
             for port, slot in zip(ports, self.slots, strict=True):
                 drv = await UnitDriver(port, time_scale=self.speed).open()
                 self.refs.append(Ref((await drv.identify()).serial, slot, drv))
-                await drv.stream_start(500, int(Content.CAL))
         except (GimbalError, UnitError, ValueError) as exc:
             await self.__aexit__()
             raise FixtureRunError(str(exc)) from None
@@ -178,16 +176,10 @@ class Session:
 
     async def __aexit__(self, *exc) -> None:
         for r in self.refs:
-            try:
-                await r.driver.stream_stop()
-            except Exception:  # a unit that does not answer any more: close it all the same
-                pass
             await r.driver.close()
         if self.gimbal is not None:
-            try:
-                await self.gimbal.move_to(0.0, 0.0, velocity=90.0, accel=360.0)  # park
-            except Exception:
-                pass
+            with contextlib.suppress(Exception):  # park; a gimbal that faulted is left where it is
+                await self.gimbal.move_to(0.0, 0.0, velocity=90.0, accel=360.0)
             await self.gimbal.close()
         if self.sim is not None:
             await self.sim.stop()
@@ -201,9 +193,14 @@ class Session:
         await self.sleep(SETTLE_S)
 
     async def capture(self, outer: float, inner: float, seat_deg: float) -> list[RefCapture]:
+        """Every unit's 2 s of calibrated accel; the stream runs only meanwhile (500 Hz of parsing per unit
+        between captures would only load the host)."""
+        from station.protocol.messages import Content
+
         n = round(CAPTURE_S * 500)
         firsts = {}
         for r in self.refs:
+            await r.driver.stream_start(500, int(Content.CAL))
             st = await r.driver.status()
             firsts[r.serial] = r.driver.samples.unwrap(st.tick) + 1
         await self.sleep(CAPTURE_S)
@@ -216,6 +213,7 @@ class Session:
                 if len(rec) >= n or loop.time() > deadline:
                     break
                 await asyncio.sleep(0.02)
+            await r.driver.stream_stop()
             if len(rec) < n // 2:
                 raise FixtureRunError(f"slot {r.slot + 1} ({r.serial}): samples stopped arriving")
             a = np.stack([rec["ax"], rec["ay"], rec["az"]], axis=1).astype(float)
