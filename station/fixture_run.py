@@ -296,10 +296,15 @@ async def _characterise(args, slots: list[int]) -> int:
 
 
 def model_document(fit, fixture_id: str, made_by: str, slots: list[int]) -> dict:
-    """The fixture model as stored and written: the geometry, each parameter with σ, what is unobservable, and
-    the reference units' own tilts (a check predicts their readings with them)."""
-    return {"fixture_id": fixture_id, "made_by": made_by, "made_at": dt.datetime.now(dt.UTC).isoformat(),
-            "model": fit.model.as_dict(), "slots": [s for s in slots],
+    """The fixture model as stored and written: the geometry at the top (station.calib.fixture.FixtureModel's
+    keys, so FixtureModel.from_dict reads it), each parameter's σ, every fitted parameter, what is
+    unobservable and why, and the reference units' own tilts (a check predicts their readings with them)."""
+    geo = {"level_x": "level_x_deg", "level_y": "level_y_deg", "outer_offset": "outer_offset_deg",
+           "inner_offset": "inner_offset_deg", "nonorth": "nonorth_deg"}
+    return {**fit.model.as_dict(),
+            "sigma": {geo[k]: float(e.sigma) for k, e in fit.parameters.items() if k in geo},
+            "fixture_id": fixture_id, "made_by": made_by, "made_at": dt.datetime.now(dt.UTC).isoformat(),
+            "slots": list(slots),
             "parameters": {k: {"value": float(e.value), "sigma": float(e.sigma)} for k, e in fit.parameters.items()},
             "unobservable": dict(fit.unobservable),
             "reference_units": {u: list(v) for u, v in fit.ref_tilt_deg.items()},
@@ -323,6 +328,9 @@ def _latest(args, store) -> tuple[dict, int | None]:
             doc = json.loads(Path(args.model).read_text())
         except (OSError, ValueError) as exc:
             raise FixtureRunError(f"--model {args.model}: {exc}") from None
+        if store is not None and doc.get("version") is None:
+            raise FixtureRunError(f"--model {args.model} has no stored version to record a check against: "
+                                  "add --no-records, or check against the store's latest")
         return doc, doc.get("version")
     if store is None:
         raise FixtureRunError("--no-records needs --model FILE: there is no store to take the latest model from")
@@ -335,7 +343,7 @@ def _latest(args, store) -> tuple[dict, int | None]:
 
 def check_residuals(doc: dict, caps: list[RefCapture], limit_deg: float) -> dict:
     """Each capture's angle between the gravity it read and the model's prediction; passes on the RMS."""
-    model = FixtureModel.from_dict(doc["model"])
+    model = FixtureModel.from_dict(doc)
     refs = {u: np.asarray(v, dtype=float) for u, v in doc.get("reference_units", {}).items()}
     stray = sorted({c.unit for c in caps} - set(refs))
     if stray:
@@ -351,8 +359,13 @@ def check_residuals(doc: dict, caps: list[RefCapture], limit_deg: float) -> dict
                      "residual_deg": ang, "sigma_deg": sig})
     res = np.array([r["residual_deg"] for r in rows])
     rms = float(np.sqrt(np.mean(res**2)))
-    return {"captures": rows, "rms_deg": rms, "max_deg": float(res.max()), "limit_deg": limit_deg,
-            "passed": bool(rms <= limit_deg)}
+    # the criterion nested: the top level's numbers are the residuals themselves (`station fixture history`)
+    return {"captures": rows, "rms_deg": rms, "max_deg": float(res.max()),
+            "criterion": {"on": "rms_deg", "limit_deg": limit_deg}}
+
+
+def passed(res: dict) -> bool:
+    return res["rms_deg"] <= res["criterion"]["limit_deg"]
 
 
 async def _check(args, slots: list[int]) -> int:
@@ -362,21 +375,22 @@ async def _check(args, slots: list[int]) -> int:
         async with Session(args, slots) as s:
             caps = await s.run_poses(CHECK_POSES, 0.0, _progress(args))
         res = check_residuals(doc, caps, args.limit)
+        ok = passed(res)
         path, _ = _recording(args, "check", {"fixture_id": _fixture_id(args), "model_version": version,
                                              "captures": _caps_json(caps), "residuals": res})
         if store is not None:
-            store.add_fixture_check(_fixture_id(args), version, res["passed"], res, args.technician, str(path))
+            store.add_fixture_check(_fixture_id(args), version, ok, res, args.technician, str(path))
     finally:
         if store is not None:
             store.close()
     if args.json:
-        print(json.dumps(res, indent=1))
+        print(json.dumps({**res, "passed": ok, "model_version": version}, indent=1))
     else:
         for r in res["captures"]:
             print(f"  slot {r['slot']} {r['unit']} ({r['outer']:g}, {r['inner']:g}): {r['residual_deg']:.4f}°")
-        print(f"fixture {_fixture_id(args)}: check {'PASSED' if res['passed'] else 'FAILED'} — residual RMS "
-              f"{res['rms_deg']:.4f}° (limit {res['limit_deg']}°, max {res['max_deg']:.4f}°)")
-    return EXIT_OK if res["passed"] else EXIT_FAILED
+        print(f"fixture {_fixture_id(args)}: check {'PASSED' if ok else 'FAILED'} — residual RMS "
+              f"{res['rms_deg']:.4f}° (limit {args.limit}°, max {res['max_deg']:.4f}°)")
+    return EXIT_OK if ok else EXIT_FAILED
 
 
 def main(argv: list[str] | None = None) -> int:

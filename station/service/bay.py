@@ -23,6 +23,7 @@ from station.devices.gimbal import GimbalDriver
 from station.devices.gimbal_profile import AxisStatus, GimbalError, latch_text
 from station.engine.runner import StationInfo
 from station.runs import BayEndpoints, run_plate
+from station.service.fixture_gate import CODES as FIXTURE_CODES
 from station.service.journal import Journal
 
 log = logging.getLogger(__name__)
@@ -76,6 +77,7 @@ class BayController:
         self.changed_at = time.time()
         self.step: dict | None = None
         self.plates_done = 0
+        self.fixture_gate = None  # station.service.fixture_gate.FixtureGate when the bay needs fixture checks
 
     # ---- control ---------------------------------------------------------------------------------------
     def start(self, serials: list[str | None], operator: str, batch_id: str | None = None,
@@ -131,6 +133,7 @@ class BayController:
         is an audit event with the drive's registers before and after."""
         if self.state != "faulted":
             raise BayBusy(f"{self.name} is {self.state}, not faulted")
+        fixture_alarms = [a for a in self.alarms if a["code"] in FIXTURE_CODES]
         before = after = None
         try:
             async with GimbalDriver(self.gimbal_url(), time_scale=self.ctx.speed) as g:
@@ -146,11 +149,46 @@ class BayController:
             self._fault("GIMBAL_LATCHED", f"still latched after ALARM RESET: {text}")
             raise BayBusy(f"{self.name} stays faulted: the gimbal is still latched after ALARM RESET: {text} "
                           "(is the e-stop button still pressed?)")
+        override = self._override_fixture(operator, reason, command_id, fixture_alarms)
         self.alarms = []
         self._set_state("idle")
         cleared = [a.axis for a in before.latched]
         return (f"reset {self.name}: cleared {' and '.join(cleared)} (drives read clear again)" if cleared
-                else f"reset {self.name}: the gimbal held no latch")
+                else f"reset {self.name}: the gimbal held no latch") + override
+
+    def check_fixture(self) -> str | None:
+        """Before a plate: a bay whose fixture check is due or failed faults (FIXTURE_CHECK_*) and refuses,
+        saying why; a newer passing check clears that fault by itself. None when the bay may start."""
+        if self.fixture_gate is None or self.state not in ("idle", "faulted"):
+            return None
+        why = self.fixture_gate.refusal()
+        ours = [a for a in self.alarms if a["code"] in FIXTURE_CODES]
+        if why is None:
+            if ours and len(ours) == len(self.alarms):
+                self.alarms = []
+                self._set_state("idle")
+            return None
+        code, text = why
+        if [a["code"] for a in ours] != [code]:
+            self.alarms = [a for a in self.alarms if a["code"] not in FIXTURE_CODES]
+            self._fault(code, text)
+        return f"{self.name} refuses to start: {text} (or a technician resets the bay to override, audited)"
+
+    def _override_fixture(self, operator, reason, command_id, alarms: list[dict]) -> str:
+        """A technician's reset of a bay that refused for its fixture check: production goes on, audited."""
+        if not alarms or self.fixture_gate is None:
+            return ""
+        o = self.fixture_gate.grant_override()
+        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        try:
+            store.record_event(operator or "unknown", "bay.fixture_override", "bays", f"{self.ctx.station}/{self.name}",
+                               before={"alarms": [{k: a[k] for k in ("code", "message")} for a in alarms]},
+                               after={"until": o["until"], "check_id": o["check_id"], "reason": reason,
+                                      "command_id": command_id, "fixture_id": self.fixture_gate.fixture_id})
+        except Exception:
+            log.exception("bay %s: could not record the fixture override's audit event", self.name)
+        until = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(o["until"]))
+        return f"; fixture check overridden until {until} or the next check"
 
     def gimbal_url(self) -> str:
         if self.sim is not None:

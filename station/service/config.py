@@ -4,7 +4,9 @@
             speed (simulated bays only), shutdown_grace_s
 [dashboard] url, token (or token_env / token_file), heartbeat_s
 [queue]     file (CSV of serial numbers), generate (the demo's endless feeder), idle_s
-[[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects} or gimbal + units
+[[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects} or gimbal + units;
+            fixture_check (production needs a passing fixture check; default: on for hardware bays only),
+            check_interval_h (default 24)
 """
 
 from __future__ import annotations
@@ -41,6 +43,14 @@ class BayConfig(_Strict):
     sim: SimBayConfig | None = None
     gimbal: str | None = None  # tcp://host:port or rtu:///dev/ttyX
     units: list[str] = Field(default_factory=list)  # serial ports, one per slot
+    # a plate only after a passing `station fixture check` within check_interval_h (station/service/fixture_gate.py);
+    # None: on for a hardware bay, off for a simulated one (the demo's and the tests' bays have no reference unit)
+    fixture_check: bool | None = None
+    check_interval_h: float = Field(24.0, gt=0.0, le=8784.0)
+
+    @property
+    def fixture_check_required(self) -> bool:
+        return self.sim is None if self.fixture_check is None else self.fixture_check
 
     @model_validator(mode="after")
     def _hardware_or_sim(self):

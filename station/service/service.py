@@ -17,6 +17,7 @@ from station.recipes.predict import predict
 from station.runs import BayEndpoints
 from station.service.bay import BayBusy, BayController, ServiceContext
 from station.service.config import StationConfig
+from station.service.fixture_gate import FixtureGate
 from station.service.journal import Journal, interrupted_records, restore_units
 from station.service.link import HttpLink, LinkError
 from station.service.queue import LocalQueue
@@ -68,8 +69,12 @@ class StationService:
                 self.sims.append(sim)
             else:
                 endpoints = BayEndpoints(b.gimbal, list(b.units))
-            self.bays[b.name] = BayController(b.name, ctx, endpoints, sim, b.plate_size, b.accepts_batch,
-                                              b.fixture_id)
+            self.bays[b.name] = bay = BayController(b.name, ctx, endpoints, sim, b.plate_size, b.accepts_batch,
+                                                    b.fixture_id)
+            if b.fixture_check_required:
+                bay.fixture_gate = FixtureGate(getattr(self.writer, "local", self.writer), bay.fixture_id,
+                                               b.check_interval_h)
+                bay.check_fixture()  # the operator's screen says at once when a check is due
         if self.cfg.dashboard is not None:
             self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name)
         self._tasks = [asyncio.create_task(self._report_loop(), name="report"),
@@ -146,7 +151,7 @@ class StationService:
             if kind == "start":
                 if self._closing:
                     raise BayBusy("the station is shutting down")
-                refusal = await bay.check_gimbal()  # a latched gimbal is a technician's to clear
+                refusal = await bay.check_gimbal() or bay.check_fixture()  # both a technician's to clear
                 if refusal:
                     raise BayBusy(refusal)
                 bay.start(cmd.get("serials") or [], cmd.get("operator") or "unknown", cmd.get("batch_id"),
@@ -191,6 +196,8 @@ class StationService:
             if self._closing:
                 continue
             for bay in self.bays.values():
+                if bay.check_fixture():  # a check is due: the bay shows why and takes no plate
+                    continue
                 last_end = bay.last.ended or 0.0
                 if bay.state != "idle" or not bay.accepts_batch or time.time() - last_end < idle_s:
                     continue

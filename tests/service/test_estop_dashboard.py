@@ -29,7 +29,8 @@ def _config(tmp_path, sim, base: str, token: str):
     path.write_text(f'[station]\nname = "st-x"\ndata_dir = "{tmp_path / "st-x"}"\nrecipe = "{recipe}"\n'
                     f'speed = 6.0\nshutdown_grace_s = 0\n'
                     f'[dashboard]\nurl = "{base}"\ntoken = "{token}"\nheartbeat_s = 0.2\n'
-                    f'[[bay]]\nname = "bay-1"\ngimbal = "{sim.gimbal_url}"\nunits = [{units}]\n')
+                    f'[[bay]]\nname = "bay-1"\ngimbal = "{sim.gimbal_url}"\nunits = [{units}]\n'
+                    "fixture_check = false\n")  # the gate has its own test (test_fixture_gate.py)
     return load_config(path)
 
 

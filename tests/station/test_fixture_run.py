@@ -53,6 +53,7 @@ def test_characterise_finds_the_simulated_fixture(characterised):
     tmp, out = characterised
     doc = json.loads(out.read_text())
     params = doc["parameters"]
+    assert StationModel.from_dict(doc).outer_offset_deg == params["outer_offset"]["value"]
     for name, want in _truth_in_gauge().items():
         est = params[name]
         assert abs(est["value"] - want) < min(0.01, 3 * est["sigma"] + 0.002), (name, est, want)
@@ -67,7 +68,7 @@ def test_check_passes_on_the_same_fixture(characterised, capsys):
     capsys.readouterr()
     assert main(["check", *_sim(tmp, "--model", str(out))]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["passed"] and res["rms_deg"] < res["limit_deg"] and len(res["captures"]) == 2 * 6
+    assert res["passed"] and res["rms_deg"] < res["criterion"]["limit_deg"] and len(res["captures"]) == 2 * 6
 
 
 def test_check_catches_a_drift_of_five_hundredths(characterised, capsys):
