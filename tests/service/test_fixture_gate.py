@@ -75,8 +75,10 @@ async def test_an_overdue_check_refuses_a_plate_until_a_technician_overrides_it(
             bay = await wait_for(lambda: (b := _bay(olga))["state"] == "faulted" and b, 20, "the bay to fault")
             assert [a["code"] for a in bay["alarms"]] == ["FIXTURE_CHECK_DUE"]
             assert "last checked 30.0 h ago" in bay["alarms"][0]["message"]
-            refused = await _command(olga, {"type": "start", "serials": ["NTQ0000001", "NTQ0000002"]})
-            assert refused["status"] == "failed" and "FIXTURE_CHECK_DUE" in refused["message"], refused
+            # the dashboard refuses the plate itself: the station reports the bay faulted, with the reason
+            r = await asyncio.to_thread(olga.post, "/api/v1/stations/st-f/bays/bay-1/commands",
+                                        json={"type": "start", "serials": ["NTQ0000001", "NTQ0000002"]})
+            assert r.status_code == 409 and "faulted" in r.text, r.text
             assert svc.bays["bay-1"].task is None  # nothing started
 
             reset = await _command(tess, {"type": "reset", "reason": "reference unit at calibration lab"})

@@ -4,11 +4,14 @@ fails once the base has drifted 0.05°."""
 
 from __future__ import annotations
 
+import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from db.store import RecordStore
 from fixtures.bay import BaySettings, default_serial
 from fixtures.fixture import FixtureModel, build_fixture
 from fixtures.kinematics import random_mount
@@ -21,9 +24,10 @@ from station.fixture_run import main
 SEED, FIXTURE_SEED = 1, 47  # a fixture seed tests/fixtures does not use
 
 
-def _sim(tmp_path, *extra: str) -> list[str]:
+def _sim(tmp_path, *extra: str, records: bool = False) -> list[str]:
+    store = ["--db", f"sqlite:///{tmp_path / 'records.sqlite'}"] if records else ["--no-records"]
     return ["--sim", "2", "--seed", str(SEED), "--fixture-seed", str(FIXTURE_SEED), "--speed", "20",
-            "--no-records", "--data-dir", str(tmp_path), "--json", *extra]
+            *store, "--data-dir", str(tmp_path), "--json", *extra]
 
 
 def _truth_in_gauge() -> dict:
@@ -45,7 +49,7 @@ def _truth_in_gauge() -> dict:
 def characterised(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("fixture")
     out = tmp / "model.json"
-    assert main(["characterise", *_sim(tmp, "--out", str(out))]) == 0
+    assert main(["characterise", *_sim(tmp, "--out", str(out), records=True)]) == 0
     return tmp, out
 
 
@@ -63,12 +67,25 @@ def test_characterise_finds_the_simulated_fixture(characterised):
     assert len(recording["captures"]) == 2 * 2 * 10 and recording["model"]["parameters"] == params
 
 
-def test_check_passes_on_the_same_fixture(characterised, capsys):
+def test_the_model_is_a_record_with_its_recording(characterised):
     tmp, out = characterised
+    doc = json.loads(out.read_text())
+    with RecordStore(f"sqlite:///{tmp / 'records.sqlite'}") as store:
+        row = store.latest_fixture_model("sim-bay-1")
+    assert row["version"] == doc["version"] == 1 and row["made_by"]
+    assert row["model"]["parameters"] == doc["parameters"]
+    assert hashlib.sha256(Path(row["recording_path"]).read_bytes()).hexdigest() == row["recording_sha256"]
+
+
+def test_check_passes_on_the_same_fixture_and_is_recorded(characterised, capsys):
+    tmp, _ = characterised
     capsys.readouterr()
-    assert main(["check", *_sim(tmp, "--model", str(out))]) == 0
+    assert main(["check", *_sim(tmp, records=True)]) == 0  # against the store's latest model
     res = json.loads(capsys.readouterr().out)
     assert res["passed"] and res["rms_deg"] < res["criterion"]["limit_deg"] and len(res["captures"]) == 2 * 6
+    with RecordStore(f"sqlite:///{tmp / 'records.sqlite'}") as store:
+        (check,) = store.fixture_checks("sim-bay-1", 5)
+    assert check["passed"] and check["model_version"] == 1 and check["residuals"]["rms_deg"] == res["rms_deg"]
 
 
 def test_check_catches_a_drift_of_five_hundredths(characterised, capsys):
