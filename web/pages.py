@@ -21,6 +21,7 @@ PAGES: dict[str, str] = {
     "/runs/{run_id}": "run.html",
     "/quality": "quality.html",
     "/admin": "admin.html",
+    "/fixtures/{fixture_id}": "fixture.html",
 }
 
 
