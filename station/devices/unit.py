@@ -3,13 +3,17 @@
 A reader task polls the port without blocking, feeds the shared codec, matches answers to commands by
 sequence number, keeps SAMPLES in a StreamBuffer and watches the link. Commands are serialised; only those
 whose repetition is harmless are retried blindly, the others are checked against the unit's state first
-(docs/protocol.md section 9). All timeouts are in the unit's time and divided by `time_scale`."""
+(docs/protocol.md section 9). All timeouts are in the unit's time, on the driver's `clock` (station.clock: the
+wall clock on hardware, a simulated bay's own time, or a wall clock `time_scale` times faster), and never
+shorter than `min_wall_s` wall seconds: a busy event loop answers late, whatever the clock."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import logging
+import os
+import time
 from collections import Counter, deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import NoReturn
@@ -17,6 +21,7 @@ from typing import NoReturn
 import numpy as np
 import serial
 
+from station import clock as clk
 from station.devices.port_lock import PortInUse, PortLock
 from station.devices.stream_buffer import StreamBuffer
 from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, Frame, FrameParser, encode_frame
@@ -41,6 +46,7 @@ from station.protocol.messages import (
     Status,
     StatusFlag,
     StreamStart,
+    decode_samples,
     pack_u32,
 )
 
@@ -51,6 +57,9 @@ CAPTURE_S = CAPTURE_TICKS / TICK_HZ
 POLL_S = 0.002  # wall-clock read poll period
 READ_BUDGET = 1 << 18  # bytes taken per wake-up at most
 LINK_MIN_WALL_S = 2.0  # a stream silent this long in wall time is a lost link, however fast the simulation
+STREAM_READ_S = 0.02  # wall-clock read period while only a stream flows (the engine's pump period)
+PACED_READ_MAX = 4096  # bytes: a read bringing more than this is not paced (the stream is fast)
+WATCH_S = 0.05  # the longest the reader sleeps without looking at the link watchdog
 STALL_S = 0.03  # wall-clock idle time after which a buffered partial frame is taken for junk
 MIN_WALL_S = 0.5  # no wait shorter than this in wall time: a busy event loop answers late, whatever the speed
 _TAIL = MAX_PAYLOAD + OVERHEAD  # the parser never holds more than one frame's bytes
@@ -97,10 +106,12 @@ class UnitDriver:
     def __init__(self, port: str, *, timeout_s: float = 0.3, retries: int = 2, time_scale: float = 1.0,
                  link_timeout_s: float = 1.0, boot_timeout_s: float = 2.0, buffer_s: float = 600.0,
                  baudrate: int = 921600, on_link_change: Callable[[bool, str], None] | None = None,
-                 min_wall_s: float = MIN_WALL_S, link_min_wall_s: float = LINK_MIN_WALL_S) -> None:
+                 min_wall_s: float = MIN_WALL_S, link_min_wall_s: float = LINK_MIN_WALL_S,
+                 clock: clk.Clock | None = None) -> None:
         if time_scale <= 0:
             raise ValueError("time_scale must be > 0")
         self.port, self.retries, self.time_scale, self.baudrate = port, retries, time_scale, baudrate
+        self.clock = clock if clock is not None else clk.WallClock(time_scale)
         self.timeout_s, self.link_timeout_s, self.boot_timeout_s = timeout_s, link_timeout_s, boot_timeout_s
         self.on_link_change = on_link_change
         self.on_frame: Callable[[str, int, int, bytes], None] | None = None  # every command and answer, for the record
@@ -119,6 +130,7 @@ class UnitDriver:
         self._retired = [0, 0, 0]  # frames, crc errors, dropped bytes of parsers replaced after a stall
         self._tail = bytearray()
         self._pending: dict[int, asyncio.Future[Frame]] = {}
+        self._wake: asyncio.Future | None = None  # what the reader sleeps on
         self._results: asyncio.Queue[CalResultEvent] = asyncio.Queue()
         self._boot = asyncio.Event()
         self._lock = asyncio.Lock()
@@ -126,6 +138,7 @@ class UnitDriver:
         self._link_ok = False
         self._failed = False
         self._last_rx = self._last_frame = 0.0
+        self._seen_frame, self._frame_clock = 0.0, 0.0  # _last_frame as last seen, and the clock's time then
         self._stats: Counter[str] = Counter()
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
@@ -140,7 +153,8 @@ class UnitDriver:
         except OSError as exc:
             raise UnitLinkLost(f"cannot lock {self.port}: {exc}") from exc
         try:
-            self._ser = await asyncio.to_thread(_open_serial, self.port, self.baudrate)
+            with clk.hold(self.clock):  # opening a port takes no simulated time, however slow the host
+                self._ser = await asyncio.to_thread(_open_serial, self.port, self.baudrate)
         except (serial.SerialException, OSError, ValueError) as exc:
             self._port_lock.release()
             if isinstance(exc, serial.SerialException) and "exclusively lock" in str(exc):
@@ -246,7 +260,7 @@ class UnitDriver:
                     self._check(Cmd.REBOOT, frame)
                     self.streaming = False
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._boot.wait(), self._wall(self.boot_timeout_s))
+                    await clk.wait_for(self.clock, self._boot.wait(), self.boot_timeout_s, self.min_wall_s)
                 if self.boots > boots:
                     return self.last_boot
                 if frame is not None:
@@ -297,21 +311,19 @@ class UnitDriver:
         # the event is worth waiting for (it names the capture's samples; STATUS cannot): on a busy machine a
         # fast simulation delivers it late, so allow the link's patience on top of the capture's own time
         with contextlib.suppress(TimeoutError):
-            return await asyncio.wait_for(self._results.get(), self._wall(wait) + self.link_min_wall_s)
+            return await clk.wait_for(self.clock, self._results.get(), wait + self.link_min_wall_s,
+                                      self.min_wall_s + self.link_min_wall_s)
         log.warning("%s: no CAL_RESULT event; asking STATUS", self.port)
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self._wall(CAPTURE_S + 1.0)
-        while loop.time() < deadline:
+        deadline = self.clock.now() + CAPTURE_S + 1.0
+        wall_deadline = time.monotonic() + self.min_wall_s
+        while not clk.deadline_passed(self.clock, deadline, wall_deadline):
             st = await self.status()
             if st.last_result != CalResult.PENDING and not st.flags & StatusFlag.BUSY:
                 return self._result_now() or _from_status(before, st)
-            await asyncio.sleep(self._wall(0.1))
+            await clk.sleep(self.clock, 0.1, self.min_wall_s)
         raise UnitTimeout("CALIBRATE: capture did not finish")
 
     # ---- internals ---------------------------------------------------------------------------------------
-    def _wall(self, unit_s: float) -> float:
-        return max(self.min_wall_s, unit_s / self.time_scale)
-
     def _result_now(self) -> CalResultEvent | None:
         return None if self._results.empty() else self._results.get_nowait()
 
@@ -338,12 +350,14 @@ class UnitDriver:
         try:
             try:
                 self._ser.write(encode_frame(cmd, seq, payload))
+                self._poke()
                 if self.on_frame is not None:
                     self.on_frame("tx", cmd, seq, payload)
             except (serial.SerialException, OSError) as exc:
                 self._port_failed(exc)
                 raise UnitLinkLost(f"{self.port}: write failed: {exc}") from exc
-            return await asyncio.wait_for(fut, self._wall(self.timeout_s))
+            with clk.hold(self.clock):  # an exchange takes no simulated time
+                return await clk.wait_for(self.clock, fut, self.timeout_s, self.min_wall_s)
         except TimeoutError:
             self._stats["timeouts"] += 1
             return None
@@ -365,9 +379,11 @@ class UnitDriver:
 
     async def _read_loop(self) -> None:
         loop = asyncio.get_running_loop()
+        fd = _fileno(self._ser)
+        readable = True  # woken because the port had bytes (not by a timer): an empty read then means trouble
         while True:
             try:
-                data = self._drain()
+                data = self._drain(readable)
             except (serial.SerialException, OSError) as exc:
                 self._port_failed(exc)
                 return
@@ -376,18 +392,63 @@ class UnitDriver:
                 self._last_rx = now
                 self._tail += data
                 del self._tail[:-_TAIL]
-                self._deliver(self._parser.feed(data), now)
+                self._deliver(*self._parser.feed_split(data, Event.SAMPLES), now)
             elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
                 self._unstick(now)
-            silent = max(self.link_min_wall_s, self.link_timeout_s / self.time_scale)
-            if self.streaming and self._link_ok and now - self._last_frame > silent:
+            if self._last_frame != self._seen_frame:
+                self._seen_frame, self._frame_clock = self._last_frame, self.clock.now()
+            # silent on the clock (a simulated bay's time: a slow host is not a silent unit) and in wall time
+            if self.streaming and self._link_ok and now - self._last_frame > self.link_min_wall_s and \
+                    self.clock.now() - self._frame_clock > self.link_timeout_s:
                 self._set_link(False, "stream silent")
-            await asyncio.sleep(0 if data else POLL_S)
+            if fd is None:
+                await asyncio.sleep(0 if data else POLL_S)
+            else:
+                readable = await self._wait_input(loop, fd, len(data))
 
-    def _drain(self) -> bytes:
-        # a pty hands out a few KiB per read: take all that is there (bounded), so a busy event loop that
-        # wakes this reader rarely still keeps up with a fast stream
+    async def _wait_input(self, loop: asyncio.AbstractEventLoop, fd: int, got: int) -> bool:
+        """Sleep until there is something to read. While only a slow stream flows, read it every STREAM_READ_S
+        (the engine's pump takes samples no more often than that, and a wake-up per write of the unit cost
+        more than the decoding); while an answer is awaited, nothing streams or a read brought much (a pty
+        holds only ~20 KB: a fast simulation would fill it), wake as soon as bytes come."""
+        self._wake = wake = loop.create_future()
+        had_data = 0 < got <= PACED_READ_MAX
+        eager = bool(self._pending) or not self.streaming
+        if not eager and had_data:
+            timer = loop.call_later(STREAM_READ_S, _resolve, wake)  # _exchange resolves it early
+        else:
+            loop.add_reader(fd, _resolve, wake, True)
+            timer = loop.call_later(STALL_S if self._parser.buffered > 1 else WATCH_S, _resolve, wake)
+        try:
+            return bool(await wake)
+        finally:
+            timer.cancel()
+            if eager or not had_data:
+                loop.remove_reader(fd)
+            self._wake = None
+
+    def _poke(self) -> None:
+        # a command went out: stop any stream-paced sleep so its answer is read the moment it arrives
+        if self._wake is not None:
+            _resolve(self._wake)
+
+    def _drain(self, readable: bool = True) -> bytes:
+        # take all that is there (bounded), so a reader woken rarely still keeps up with a fast stream
         chunks, total = [], 0
+        if type(self._ser) is serial.Serial:  # a tty: read its fd directly, without pyserial's select per call
+            fd = self._ser.fd
+            while total < READ_BUDGET:
+                try:
+                    data = os.read(fd, 65536)
+                except BlockingIOError:
+                    break
+                if not data:  # a tty with VMIN 0 reads empty when idle; pyserial's read tells a device gone
+                    if readable and not chunks and (data := self._ser.read(65536)):
+                        chunks.append(data)
+                    break
+                chunks.append(data)
+                total += len(data)
+            return b"".join(chunks)
         while total < READ_BUDGET and (data := self._ser.read(65536)):  # timeout=0: what is there
             chunks.append(data)
             total += len(data)
@@ -404,18 +465,25 @@ class UnitDriver:
                              self._retired[2] + old.dropped_bytes + 1]
             self._parser, self._tail = FrameParser(), bytearray(held[1:])
             self._stats["stalls"] += 1
-            self._deliver(self._parser.feed(held[1:]), now)
+            self._deliver(*self._parser.feed_split(held[1:], Event.SAMPLES), now)
 
-    def _deliver(self, frames: list[Frame], now: float) -> None:
-        if frames:
+    def _deliver(self, frames: list[Frame], samples: list[bytes], now: float) -> None:
+        if frames or samples:
             self._last_frame = now
             if not self._link_ok and not self._failed:
                 self._set_link(True, "frames received")
+        if samples:  # all of a read's sample frames in one numpy pass (they arrived before any answer is used)
+            runs, bad = decode_samples(samples)
+            for run in runs:
+                self.samples.append_run(run)
+            for _, exc in bad:
+                self._stats["decode_errors"] += 1
+                log.warning("%s: undecodable frame %#04x: %s", self.port, Event.SAMPLES, exc)
         for f in frames:
             if self.on_frame is not None and f.type != Event.SAMPLES:  # the stream is recorded on its own
                 self.on_frame("rx", f.type, f.seq, f.payload)
             try:
-                if f.type == Event.SAMPLES:
+                if f.type == Event.SAMPLES:  # seq != 0: not the unit's stream, yet a block
                     self.samples.append(SampleBlock.unpack(f.payload))
                 elif f.type == Event.CAL_RESULT:
                     ev = CalResultEvent.unpack(f.payload)
@@ -460,6 +528,19 @@ class UnitDriver:
                 self.on_link_change(ok, reason)
             except Exception:
                 log.exception("link-change callback failed")
+
+
+def _fileno(ser: serial.SerialBase) -> int | None:
+    """The port's file descriptor for the event loop to watch, or None (then the reader polls)."""
+    try:
+        return ser.fileno()
+    except (AttributeError, NotImplementedError, OSError, ValueError, serial.SerialException):
+        return None
+
+
+def _resolve(fut: asyncio.Future, value: object = None) -> None:
+    if not fut.done():
+        fut.set_result(value)
 
 
 def _decode(cls, frame: Frame):

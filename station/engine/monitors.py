@@ -9,8 +9,8 @@ import logging
 from station.results import Outcome
 
 log = logging.getLogger(__name__)
-PUMP_WALL_S = 0.02
-GIMBAL_POLL_S = 0.1  # on the fixture's clock
+PUMP_WALL_S = 0.02  # wall time: it only moves what the readers took, and a stalled world waits for them
+GIMBAL_POLL_S = 0.1  # on the station's clock (a simulated bay's own time)
 
 
 async def stream_pump(engine) -> None:
@@ -24,7 +24,8 @@ def pump_once(engine) -> None:
         drv = slot.driver
         if slot.serial is None or not slot.opened:
             continue
-        new = drv.samples.since(slot.last_tick + 1)
+        last = drv.samples.last_tick
+        new = drv.samples.since(slot.last_tick + 1) if last is not None and last > slot.last_tick else ()
         if len(new):
             slot.chunks.append(new)
             slot.last_tick = int(new["tick"][-1])

@@ -16,6 +16,7 @@ import numpy as np
 
 from station import analysis
 from station import mcap_recorder as layout
+from station.clock import deadline_passed, hold
 from station.devices.gimbal_profile import GimbalLatched
 from station.devices.unit import UnitError, UnitPortInUse, UnitTimeout
 from station.engine import documents as docs
@@ -29,12 +30,14 @@ from station.results import Outcome, first_failure, judge
 log = logging.getLogger(__name__)
 STREAM_CONTENT = Content.RAW | Content.CAL | Content.EULER
 CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for its last samples
+PAGE_TICKS = 50  # unit ticks (0.1 s) of samples per document page at least
 # The unit's attitude filter follows a change of its input with a 0.27 s time constant (docs/simulator.md). A
 # calibration step changes the correction in place, without any motion: the last face of pass 2 installs the
 # gravity matrix, which moves the level angles by the chip's tilt (up to about 2.5°). A verification window must
 # not open before the filter has caught up: 1.5 s (5.6 τ) leaves 0.4 % of the step at the window's start, i.e.
 # below 0.002° in its 2 s mean, where a window opened at once would carry about 12 % of it.
 FILTER_SETTLE_S = 1.5
+ANALYSIS_HOLD_WALL_S = 120.0  # a simulated world waits this long at most for one unit's analysis
 
 
 class UnitSteps:
@@ -44,6 +47,7 @@ class UnitSteps:
         self._described: set[str] = set()  # slots whose topics are declared (a page needs its descriptor)
         self._reported: set[str] = set()  # slots whose result is recorded
         self._prepared: set[int] = set()  # slots past preflight, whose unit the run may have changed
+        self._held_samples: dict[int, list[np.ndarray]] = {}  # per slot: pumped, not yet in a page
 
     def start_analysis_worker(self) -> None:
         self._pool = shared_analysis_pool()
@@ -219,15 +223,17 @@ class UnitSteps:
             self._emit(slot, "windows", [_window_dict(w)])
 
     async def _wait_for_ticks(self, targets: dict[int, int]) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + CAPTURE_WAIT_S / self.e.time_scale + 0.5
+        # on the station's clock (a simulated bay's own time), and never under half a wall second
+        deadline, wall_deadline = self.e.clock.now() + CAPTURE_WAIT_S, time.monotonic() + 0.5
         from station.engine.monitors import pump_once
 
-        while loop.time() < deadline:
+        while not deadline_passed(self.e.clock, deadline, wall_deadline):
             pump_once(self.e)
             if all(s.last_tick >= targets.get(s.slot, -1) for s in self.active):
                 return
-            await asyncio.sleep(0.01)
+            # on the clock: a simulated world stops right there and lets the samples in hand arrive, where a
+            # wall-clock poll would let it run on by the host's speed
+            await self.e.clock.sleep(0.01)
         for s in self.active:
             if s.last_tick < targets.get(s.slot, -1):
                 s.fail(Outcome.ERROR, "STREAM_STALLED", f"slot {s.slot + 1}: samples stopped arriving")
@@ -242,15 +248,19 @@ class UnitSteps:
         t0 = time.monotonic()
         args = (rec, self.e.plan.limits, self.e.plan.settings)
         result = None
-        if self._pool is not None:
-            try:
-                result = await asyncio.get_running_loop().run_in_executor(self._pool, analysis.analyze_unit, *args)
-            except BrokenProcessPool as exc:  # e.g. a caller's script without a __main__ guard: use a thread
-                log.warning("analysis worker unusable (%s); analysing in a thread", exc)
-                _discard_shared_pool(self._pool)
-                self._pool = None
-        if result is None:
-            result = await asyncio.to_thread(analysis.analyze_unit, *args)
+        # the host's computing takes no simulated time: a simulated world waits for it (so --speed never
+        # changes the cycle); a wall clock ignores the hold
+        with hold(self.e.clock, max_wall_s=ANALYSIS_HOLD_WALL_S):
+            if self._pool is not None:
+                try:
+                    loop = asyncio.get_running_loop()
+                    result = await loop.run_in_executor(self._pool, analysis.analyze_unit, *args)
+                except BrokenProcessPool as exc:  # e.g. a caller's script without a __main__ guard: use a thread
+                    log.warning("analysis worker unusable (%s); analysing in a thread", exc)
+                    _discard_shared_pool(self._pool)
+                    self._pool = None
+            if result is None:
+                result = await asyncio.to_thread(analysis.analyze_unit, *args)
         log.info("unit %s analysed in %.2f s", slot.name, time.monotonic() - t0)
         slot.parameters, slot.notes = list(result.parameters), list(result.notes)
         slot.measurements = [m for m in result.measurements if m.name != "readback.match"]
@@ -296,6 +306,7 @@ class UnitSteps:
 
     # ---- cleanup -------------------------------------------------------------------------------------
     async def cleanup(self) -> None:
+        self.flush_samples()  # the pump has stopped: the last samples go to the record now
         await asyncio.gather(*(self._cleanup_one(s) for s in self.e.slots), return_exceptions=True)
 
     async def _cleanup_one(self, slot: UnitSlot) -> None:
@@ -345,8 +356,24 @@ class UnitSteps:
         self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/{topic}", [self.e.now()] * len(events), data))
 
     def emit_samples(self, slot: UnitSlot, samples: np.ndarray) -> None:
+        """Samples to the run's documents in pages of at least PAGE_TICKS of unit time: the recorder's cost
+        is mostly per page, and the pump's 20 ms would make five times as many. `flush_samples` sends the rest."""
         if slot.tick_offset is None:  # put the unit's ticks on the run's clock, once
             slot.tick_offset = self.e.now() - int(samples["tick"][-1]) / TICK_HZ
+        held = self._held_samples.setdefault(slot.slot, [])
+        held.append(samples)
+        if int(samples["tick"][-1]) - int(held[0]["tick"][0]) >= PAGE_TICKS:
+            self._emit_held(slot)
+
+    def flush_samples(self) -> None:
+        for slot in self.e.slots:
+            self._emit_held(slot)
+
+    def _emit_held(self, slot: UnitSlot) -> None:
+        held = self._held_samples.pop(slot.slot, None)
+        if not held:
+            return
+        samples = held[0] if len(held) == 1 else np.concatenate(held)
         t = samples["tick"] / TICK_HZ + slot.tick_offset
         data = {name: samples[name] for name in samples.dtype.names}  # arrays: the recorder takes columns
         self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/samples", t, data))
