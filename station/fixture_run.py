@@ -124,20 +124,25 @@ class Session:
     def __init__(self, args, slots: list[int]) -> None:
         self.args, self.slots, self.speed = args, slots, args.speed
         self.sim = None
+        self.clock = None  # station.clock: a simulated bay's own world clock, else the wall clock (scaled)
         self.gimbal = None
         self.refs: list[Ref] = []
 
     async def __aenter__(self) -> Session:
+        from station.clock import WallClock
         from station.devices.gimbal import GimbalDriver
         from station.devices.gimbal_profile import GimbalError
         from station.devices.unit import UnitDriver, UnitError
+
         a = self.args
         if a.sim is not None:
             url, ports = await self._start_sim()
+            self.clock = self.sim.world  # in this process the world is the time master
         else:
             url, ports = a.gimbal, list(a.unit)
+            self.clock = WallClock(self.speed)
         try:
-            self.gimbal = GimbalDriver(url, time_scale=self.speed)
+            self.gimbal = GimbalDriver(url, time_scale=self.speed, clock=self.clock)
             await self.gimbal.connect()
             st = await self.gimbal.read()
             if st.latched:
@@ -145,7 +150,7 @@ class Session:
                                       "(station gimbal clear)")
             await self.gimbal.enable()
             for port, slot in zip(ports, self.slots, strict=True):
-                drv = await UnitDriver(port, time_scale=self.speed).open()
+                drv = await UnitDriver(port, time_scale=self.speed, clock=self.clock).open()
                 self.refs.append(Ref((await drv.identify()).serial, slot, drv))
         except (GimbalError, UnitError, ValueError) as exc:
             await self.__aexit__()
@@ -185,7 +190,7 @@ class Session:
             await self.sim.stop()
 
     async def sleep(self, sim_s: float) -> None:
-        await asyncio.sleep(sim_s / self.speed)
+        await self.clock.sleep(sim_s)
 
     async def pose(self, outer: float, inner: float) -> None:
         await self.gimbal.move_to(outer - APPROACH_DEG, inner - APPROACH_DEG, velocity=180.0, accel=360.0)
@@ -204,15 +209,14 @@ class Session:
             st = await r.driver.status()
             firsts[r.serial] = r.driver.samples.unwrap(st.tick) + 1
         await self.sleep(CAPTURE_S)
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + 5.0 + CAPTURE_S / self.speed
+        deadline = self.clock.now() + 5.0  # the stream arrives a little after the unit's time
         out = []
         for r in self.refs:
             while True:
                 rec = r.driver.samples.window(firsts[r.serial], firsts[r.serial] + n)
-                if len(rec) >= n or loop.time() > deadline:
+                if len(rec) >= n or self.clock.now() > deadline:
                     break
-                await asyncio.sleep(0.02)
+                await self.clock.sleep(0.02)
             await r.driver.stream_stop()
             if len(rec) < n // 2:
                 raise FixtureRunError(f"slot {r.slot + 1} ({r.serial}): samples stopped arriving")
