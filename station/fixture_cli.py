@@ -40,6 +40,9 @@ def add_fixture_parser(sub):
     store_args(hist)
     hist.add_argument("--checks", type=int, default=20, help="how many of the latest checks (default 20)")
     hist.set_defaults(func=history_command)
+    from station.fixture_run import add_characterise_parsers  # characterise and check run a bay
+
+    add_characterise_parsers(fs)
     return fs
 
 
