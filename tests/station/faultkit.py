@@ -156,11 +156,12 @@ class UnitTap:
 
 
 class Sim:
-    """`station-sim` with its units on TCP sockets (so a tap can sit on each wire), in its own session."""
+    """`station-sim` in its own session, its endpoints from its one JSON line. The fault matrix puts the units on
+    TCP sockets (so a tap can sit on each wire); the exit tests keep them on ptys."""
 
-    def __init__(self, units: int, speed: str, seed: int = 1) -> None:
+    def __init__(self, units: int, speed: str, seed: int = 1, transport: str = "socket") -> None:
         self.p = subprocess.Popen([str(BIN / "station-sim"), "--units", str(units), "--speed", speed, "--seed",
-                                   str(seed), "--transport", "socket", "--modbus-port", "0"],
+                                   str(seed), "--transport", transport, "--modbus-port", "0"],
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             ready, _, _ = select.select([self.p.stdout], [], [], 60)
@@ -170,8 +171,12 @@ class Sim:
             self.stop()
             raise
         self.host, self.port = ep["modbus"]["host"], ep["modbus"]["port"]
+        self.gimbal = f"tcp://{self.host}:{self.port}"
         self.ports = [u["port"] for u in ep["units"]]
         self.serials = [u["serial"] for u in ep["units"]]
+
+    def args(self) -> list[str]:
+        return ["--gimbal", self.gimbal, *[a for port in self.ports for a in ("--unit", port)]]
 
     def stop(self) -> None:
         if self.p.poll() is None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -22,6 +21,7 @@ from station.devices.unit import UnitDriver, UnitError
 from station.protocol.messages import StatusFlag
 from station.service.journal import Journal, JournalBusy
 from tests.service.helpers import station_toml
+from tests.station.faultkit import Sim, group, kill_group, wait_for
 from tests.station.plate import STANDARD
 
 pytestmark = pytest.mark.timeout(240)
@@ -29,36 +29,9 @@ BIN = Path(sys.executable).parent
 SPEED = "10"
 
 
-class Sim:
-    """`station-sim` with 2 units, in its own process group; its endpoints from its one JSON line."""
-
-    def __init__(self) -> None:
-        self.p = subprocess.Popen([str(BIN / "station-sim"), "--units", "2", "--speed", SPEED, "--modbus-port", "0"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
-        try:
-            ready, _, _ = select.select([self.p.stdout], [], [], 60)
-            assert ready, "station-sim printed no endpoints in 60 s"
-            ep = json.loads(self.p.stdout.readline())
-        except BaseException:
-            self.stop()
-            raise
-        self.gimbal = f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}"
-        self.ports = [u["port"] for u in ep["units"]]
-        self.serials = [u["serial"] for u in ep["units"]]
-
-    def args(self) -> list[str]:
-        return ["--gimbal", self.gimbal, *[a for port in self.ports for a in ("--unit", port)]]
-
-    def stop(self) -> None:
-        if self.p.poll() is None:
-            os.killpg(self.p.pid, signal.SIGKILL)
-        self.p.wait(10)
-        self.p.stdout.close()
-
-
 @pytest.fixture
 def sim():
-    s = Sim()
+    s = Sim(2, SPEED, transport="pty")
     yield s
     s.stop()
 
@@ -71,31 +44,6 @@ def station_run(data: Path, *args: str) -> subprocess.Popen:
     err.close()
     out.close()
     return p
-
-
-def group(pgid: int) -> list[tuple[int, str]]:
-    """The live (not zombie) processes of a process group, as (pid, command line)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": state ppid pgrp ...
-            if int(fields[2]) == pgid and fields[0] != "Z":
-                out.append((int(d.name), (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()))
-        except (OSError, ValueError):
-            continue  # it ended while we looked
-    return out
-
-
-def wait_for(cond, timeout: float, what: str, p: subprocess.Popen | None = None):
-    deadline = time.monotonic() + timeout
-    while not (got := cond()):
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        assert p is None or p.poll() is None, f"station ended (rc {p.returncode}) before {what}"
-        time.sleep(0.1)
-    return got
 
 
 def journal_entry(data: Path) -> dict | None:
@@ -136,14 +84,6 @@ def outcomes(data: Path) -> dict[str, tuple[str, str | None]]:
     finally:
         store.close()
     return {r.serial: (r.outcome, r.mcap_path) for r in rows}
-
-
-def kill_group(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGKILL)
-        p.wait(10)
-    for pid, _ in group(p.pid):  # never leave a worker behind, whatever failed
-        os.kill(pid, signal.SIGKILL)
 
 
 def kill_mid_calibration(sim: Sim, data: Path) -> str:
