@@ -107,8 +107,10 @@ def estimate_gravity_matrix(
     bias_scale: AccelBiasScale,
     check_faces: bool = True,
     autocorr: bool = True,
+    targets: Mapping[str, np.ndarray] | None = None,
 ) -> GravityMatrix:
-    """Pass 2: fit G to the bias/scale-corrected face means.
+    """Pass 2: fit G to the bias/scale-corrected face means, G·a_bs,f ≈ g_f: g_f the nominal face vectors, or
+    `targets` (the true gravity in the case at each face's capture, from a fixture model: the case frame).
 
     Uncertainty is linearised: the 24 inputs (pass-1 bias and scale, 6 pass-2 raw face means x 3 axes) are
     treated as independent with their stated sigmas, and pushed through G, tilt and non-orthogonality by a
@@ -116,7 +118,11 @@ def estimate_gravity_matrix(
     cusp at 0).
     """
     raw = _face_means(faces, autocorr)
-    nominal = np.array([FACE_VECTORS[f] for f in FACES])
+    if targets is None:
+        targets = FACE_VECTORS
+    elif set(targets) != set(FACES):
+        raise ValueError(f"need a target for each of the six faces {FACES}, got {sorted(targets)}")
+    nominal = np.array([np.asarray(targets[f], dtype=float) for f in FACES])
     m_raw = np.array([raw[f].value for f in FACES])
     s_raw = np.array([raw[f].sigma for f in FACES])
 

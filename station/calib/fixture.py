@@ -19,9 +19,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .accel import _check_detected, _face_means, _linear_sigma, fit_gravity_matrix, polar_tilt
-from .faces import FACES
-from .model import AccelBiasScale, Estimate, GravityMatrix, StaticCapture
+from .accel import estimate_gravity_matrix
+from .model import AccelBiasScale, GravityMatrix, StaticCapture
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -1.0])
 
@@ -145,34 +144,4 @@ def estimate_case_gravity_matrix(
     """Pass 2 in the case frame: G with G·a_bs,f ≈ g_f, g_f the *true* gravity in the case at face f's capture
     (from the fixture model) instead of accel.estimate_gravity_matrix's nominal face vectors. Same linearised
     uncertainty (the targets are taken as exact: the model's own uncertainty is the characterisation's)."""
-    raw = _face_means(faces, autocorr)
-    if set(targets) != set(FACES):
-        raise ValueError(f"need a target for each of the six faces {FACES}, got {sorted(targets)}")
-    goal = np.array([np.asarray(targets[f], dtype=float) for f in FACES])
-    m_raw = np.array([raw[f].value for f in FACES])
-    s_raw = np.array([raw[f].sigma for f in FACES])
-
-    def outputs(x: np.ndarray) -> np.ndarray:
-        b, s, m = x[:3], x[3:6], x[6:].reshape(6, 3)
-        g = fit_gravity_matrix((m - b) / s, goal)
-        _, tilt, nonorth = polar_tilt(g)
-        return np.concatenate([g.ravel(), [tilt, nonorth]])
-
-    corrected = (m_raw - bias_scale.bias.value) / bias_scale.scale.value
-    if check_faces:
-        _check_detected(dict(zip(FACES, corrected, strict=True)), "pass 2")
-    g = fit_gravity_matrix(corrected, goal)
-    u, tilt, nonorth = polar_tilt(g)
-    x0 = np.concatenate([bias_scale.bias.value, bias_scale.scale.value, m_raw.ravel()])
-    sx = np.concatenate([bias_scale.bias.sigma, bias_scale.scale.sigma, s_raw.ravel()])
-    sig = _linear_sigma(outputs, x0, sx)
-    resid = corrected @ g.T - goal
-    return GravityMatrix(
-        G=g,
-        sigma=sig[:9].reshape(3, 3),
-        tilt_deg=Estimate(tilt, sig[9]),
-        non_orthogonality=Estimate(nonorth, sig[10]),
-        rotation=u,
-        residual_rms_g=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))),
-        face_means={f: Estimate(corrected[i], s_raw[i] / bias_scale.scale.value) for i, f in enumerate(FACES)},
-    )
+    return estimate_gravity_matrix(faces, bias_scale, check_faces, autocorr, targets)
