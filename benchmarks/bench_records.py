@@ -85,7 +85,8 @@ class Generator:
                    failure_message=f"{code} out of limits" if fail else None,
                    mcap_path=f"runs/{serial}-{attempt}.mcap",
                    mcap_sha256=hashlib.sha256(run_id.bytes).hexdigest(),
-                   mcap_size=rng.randrange(20_000_000, 60_000_000), stored_at=start + timedelta(seconds=96))
+                   mcap_size=rng.randrange(20_000_000, 60_000_000), stored_at=start + timedelta(seconds=96),
+                   fixture_model_version=None)
         meas = [dict(run_id=run_id, idx=k, name=M_NAMES[k % len(M_NAMES)], unit="g", low=-0.01, high=0.01,
                      value=0.02 if fail and k == 0 else rng.gauss(0.0, 0.002),
                      outcome="FAIL" if fail and k == 0 else "PASS")
@@ -102,9 +103,14 @@ class Generator:
 
 
 def _produce(q, gen: Generator, first_seq: int, prev: str, chunk: int) -> None:
-    """In a second process: generate, hash and format chunks, so that the loader only streams them to COPY."""
-    for c in bulk.chain_chunks(gen.items(), first_seq, prev, chunk):
-        q.put((sum(map(len, c)), bulk.copy_blobs(c)))
+    """In a second process: generate, hash and format chunks, so that the loader only streams them to COPY.
+    A failure is sent as its message: the loader must not wait for chunks that will never come."""
+    try:
+        for c in bulk.chain_chunks(gen.items(), first_seq, prev, chunk):
+            q.put((sum(map(len, c)), bulk.copy_blobs(c)))
+    except Exception as exc:
+        q.put(f"{type(exc).__name__}: {exc}")
+        return
     q.put(None)
 
 
@@ -122,6 +128,8 @@ def _load_pg(store: RecordStore, gen: Generator, seq: int, prev: str, chunk: int
             with raw.cursor() as cur:
                 cur.execute("SET session_replication_role = replica")
         while (item := q.get()) is not None:
+            if isinstance(item, str):
+                raise RuntimeError(f"the benchmark's generator failed: {item}")
             bulk.copy_into(raw, item[1])
             n_rows += item[0]
     finally:
