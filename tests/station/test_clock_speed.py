@@ -47,13 +47,19 @@ async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_p
         params, cycle = runs[speed]
         assert params.keys() == ref.keys()
         assert abs(cycle - ref_cycle) <= 0.03 * ref_cycle
+        z = {}
         for name, (value, _) in ref.items():
             # the unit reports no σ: the host's estimate of the same parameter has it
             sigma = ref.get(f"host:{name.split(':', 1)[1]}", (0.0, None))[1]
             assert sigma, name
-            # the runs see the same noise draws, but a capture or a turn may start a few ticks apart: the turn
-            # estimates (gyro.scale) move by up to about 2.4 σ between two runs at the same speed
-            assert abs(params[name][0] - value) <= 3 * sigma, (speed, name, value, params[name][0], sigma)
+            z[name] = (params[name][0] - value) / (sigma * 2**0.5)  # the difference of two estimates
+        # the runs see the same noise draws, but a capture or a turn may start a few ticks apart, so each
+        # difference is at most noise-sized: judged as a family (about 30 parameters per speed), not one by one,
+        # which at 3 σ each would fail now and then by chance alone. A speed-dependent bias moves them all.
+        worst = max(z, key=lambda k: abs(z[k]))
+        rms = (sum(v * v for v in z.values()) / len(z)) ** 0.5
+        assert abs(z[worst]) <= 4.5, (speed, worst, z[worst], params[worst], ref[worst])
+        assert rms <= 1.5, (speed, rms, sorted(z.items(), key=lambda kv: -abs(kv[1]))[:5])
 
 
 async def test_a_plate_of_8_at_speed_20_passes_in_the_predicted_cycle_with_simulated_log_times(tmp_path):
