@@ -49,8 +49,10 @@ async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_p
         assert abs(cycle - ref_cycle) <= 0.03 * ref_cycle
         z = {}
         for name, (value, _) in ref.items():
-            # the unit reports no σ: the host's estimate of the same parameter has it
-            sigma = ref.get(f"host:{name.split(':', 1)[1]}", (0.0, None))[1]
+            # the unit reports no σ: the host's estimate of the same parameter has it (the matrix the unit stored
+            # and read back is the firmware's own in the fixture frame: the host's accel.G)
+            bare = name.split(":", 1)[1].replace("accel.G_stored.", "accel.G.")
+            sigma = ref.get(f"host:{bare}", (0.0, None))[1]
             assert sigma, name
             z[name] = (params[name][0] - value) / (sigma * 2**0.5)  # the difference of two estimates
         # the runs see the same noise draws, but a capture or a turn may start a few ticks apart, so each
