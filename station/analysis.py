@@ -14,7 +14,7 @@ from station import calib
 from station.calib.accel import polar_tilt
 from station.engine.plan import Limit
 from station.protocol.messages import ACCEL_LSB_G, GYRO_LSB_DPS, TEMP_LSB_C, TEMP_OPEN_RAW, TICK_HZ, CalResult
-from station.results import Measurement, Parameter, judge
+from station.results import Measurement, Outcome, Parameter, judge
 
 T_REF_C = 25.0
 AXES3, AXES2 = ("x", "y", "z"), ("x", "y")
@@ -335,6 +335,32 @@ def _verify(rec: UnitRecording, st: _Stream, jd: _Judge, notes: list[str]) -> No
             jd(f"verify.{w.name}.turn_err", turn_errs[-1], "deg", "verify.turn.err")
     if turn_errs:
         jd("verify.turn.err", max(turn_errs, key=abs), "deg")
+
+
+def noise_behind_rejections(rec: UnitRecording, windows: list[Window], limits: dict[str, Limit]):
+    """The noise measurement that fails in every one of the captures the firmware rejected as moved, or None.
+
+    The firmware's check compares quarter means, and a sensor ten times too noisy trips it though the plate is
+    still: then the noise, not a knock, is the reason to report. A knock disturbs one capture, not each retry."""
+    st = _Stream(rec)
+    failed: Measurement | None = None
+    for w in windows:
+        cap = st.capture(w)
+        if cap.t.size <= 10:
+            return None
+        found = [judge("noise.accel", float(calib.noise_density(cap.accel, cap.t, TICK_HZ).max() * 1e6),
+                       "ug/sqrtHz", *_bounds(limits, "noise.accel")),
+                 judge("noise.gyro", float(calib.noise_density(cap.gyro, cap.t, TICK_HZ).max()),
+                       "deg/s/sqrtHz", *_bounds(limits, "noise.gyro"))]
+        failed = next((m for m in found if m.outcome != Outcome.PASS and m.high is not None), None)
+        if failed is None:
+            return None
+    return failed
+
+
+def _bounds(limits: dict[str, Limit], name: str) -> tuple[float | None, float | None]:
+    lim = limits.get(name)
+    return (None, None) if lim is None else (lim.low, lim.high)
 
 
 def _health(rec: UnitRecording, st: _Stream, static: dict, jd: _Judge) -> None:

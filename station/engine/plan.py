@@ -6,6 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+# the unit's attitude filter trails a move or a calibration step (τ ≈ 0.27 s): a verification window starts this
+# long after the motion ended, however short the recipe's settle (a 0.5 s settle left up to 0.1° in the window)
+FILTER_SETTLE_S = 1.5
+
 
 @dataclass(frozen=True)
 class Move:

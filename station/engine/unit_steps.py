@@ -22,7 +22,7 @@ from station.devices.gimbal_profile import GimbalLatched
 from station.devices.unit import UnitError, UnitPortInUse, UnitTimeout
 from station.engine import documents as docs
 from station.engine.control import RunInterrupted
-from station.engine.plan import Calibrate, VerifyPose, VerifyTurn
+from station.engine.plan import FILTER_SETTLE_S, Calibrate, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
 from station.engine.worker_init import worker_init
 from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
@@ -37,7 +37,6 @@ PAGE_TICKS = 50  # unit ticks (0.1 s) of samples per document page at least
 # gravity matrix, which moves the level angles by the chip's tilt (up to about 2.5°). A verification window must
 # not open before the filter has caught up: 1.5 s (5.6 τ) leaves 0.4 % of the step at the window's start, i.e.
 # below 0.002° in its 2 s mean, where a window opened at once would carry about 12 % of it.
-FILTER_SETTLE_S = 1.5
 ANALYSIS_HOLD_WALL_S = 120.0  # a simulated world waits this long at most for one unit's analysis
 
 
@@ -195,9 +194,22 @@ class UnitSteps:
                 return
             name = CalResult(ev.result).name if ev.result in CalResult._value2member_map_ else str(ev.result)
             where = f"{step.phase} {step.face or ''}".strip()
+            if ev.result == CalResult.MOVED and (noisy := await self._noise_behind_moved(slot)) is not None:
+                slot.fail(Outcome.FAIL, noisy.name, f"{where}: the unit rejected the capture as moved twice, "
+                          f"and its samples are too noisy: {noisy.name} = {_fmt(noisy.value)} {noisy.unit} is "
+                          f"outside [{_fmt(noisy.low)}, {_fmt(noisy.high)}]")
+                return
             slot.fail(Outcome.FAIL, f"CAL_{name}", f"{where}: the unit rejected the calibration command "
                       f"({name.lower().replace('_', ' ')})")
             return
+
+    async def _noise_behind_moved(self, slot: UnitSlot):
+        """The failing noise measurement when the rejected captures' own samples explain the rejections."""
+        moved = [w for w in slot.windows if w.kind == "calibrate" and w.result == CalResult.MOVED][-2:]
+        await self._wait_for_ticks({slot.slot: moved[-1].last_tick})
+        if not slot.active:
+            return None
+        return analysis.noise_behind_rejections(self.recording(slot), moved, self.e.plan.limits)
 
     async def _write_case_cal(self, slot: UnitSlot) -> None:
         """After the firmware's pass 2: the host's case-frame gravity matrix from the same captures and the
@@ -241,8 +253,7 @@ class UnitSteps:
 
     # ---- verification captures -----------------------------------------------------------------------
     async def verify_pose(self, step: VerifyPose) -> None:
-        # the unit's filter trails a move as it trails a calibration step (τ ≈ 0.27 s): a 0.5 s settle left up
-        # to 0.1° of the move in a ±30° pose's window, so the window waits FILTER_SETTLE_S after the motion too
+        # the window waits FILTER_SETTLE_S after the motion (the unit's filter trails it), whatever the settle
         rest = self.e.motion_ended + FILTER_SETTLE_S - self.e.now()
         if rest > 0:
             await self.e.sleep(rest)

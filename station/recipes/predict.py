@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from station.engine.plan import (
+    FILTER_SETTLE_S,
     Calibrate,
     Checkpoint,
     Move,
@@ -31,7 +32,7 @@ from .schema import MAX_TURN_VELOCITY_DPS
 OVERHEAD_S: dict[type, float] = {
     Move: 0.15,
     Turn: 0.15,
-    Calibrate: 0.2,
+    Calibrate: 0.05,
     VerifyPose: 0.05,
     VerifyTurn: 0.05,
     Save: 0.2,
@@ -76,11 +77,16 @@ def predict(plan: Plan, motion_profile: MotionProfile | None = None) -> Predicti
     pos = list(START_POSE)
     captures = motion = settling = overhead = 0.0
     per_step: list[float] = []
+    still = 0.0  # seconds since the last motion ended
     for step in plan.steps:
         cap, mot = _capture(step, plan), 0.0
         if isinstance(step, Move | Turn):
             mot, _, pos = _motion(step, pos, prof)
+            still = 0.0
         settle = step.seconds if isinstance(step, Settle) else 0.0
+        if isinstance(step, VerifyPose):  # the engine waits for the unit's filter before the window
+            settle = max(0.0, FILTER_SETTLE_S - still)
+        still += settle + cap
         extra = OVERHEAD_S[type(step)]
         captures, motion = captures + cap, motion + mot
         settling, overhead = settling + settle, overhead + extra

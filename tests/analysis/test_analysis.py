@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from station.analysis import UnitRecording, analyze_unit
+from station.analysis import UnitRecording, analyze_unit, noise_behind_rejections
 from station.engine.plan import Limit
 from station.protocol.messages import CalResult
 
@@ -152,3 +152,21 @@ def test_unit_and_host_parameters_are_flattened(analyses):
                 *(f"accel.G.{i}.{j}" for i in range(3) for j in range(3))}
     assert names == {(n, s) for n in expected for s in ("unit", "host")}
     assert all(p.sigma is None for p in analyses[GOOD].parameters if p.source == "unit")
+
+
+def test_noise_explains_captures_rejected_as_moved_and_a_knock_does_not(sim_run):
+    recs, _ = sim_run
+    limits = {"noise.accel": Limit(None, 600.0, "ug/sqrtHz"), "noise.gyro": Limit(None, 0.03, "deg/s/sqrtHz")}
+    faces = [w for w in recs[NOISY].windows if w.kind == "calibrate" and w.phase == "face-pass2"][:2]
+    m = noise_behind_rejections(recs[NOISY], faces, limits)
+    assert m is not None and m.name == "noise.accel" and m.value > 2000 and m.outcome == "FAIL"
+    # a good unit's two rejected captures are not noisy: the rejection stays the firmware's (a knock)
+    good = [w for w in recs[GOOD].windows if w.kind == "calibrate" and w.phase == "face-pass2"][:2]
+    assert noise_behind_rejections(recs[GOOD], good, limits) is None
+    # one quiet capture among the rejected ones means the noise does not explain them
+    quiet = dataclasses.replace(recs[NOISY], samples=recs[NOISY].samples.copy())
+    m2 = (quiet.samples["tick"] >= faces[1].first_tick) & (quiet.samples["tick"] <= faces[1].last_tick)
+    for field in ("ax_raw", "ay_raw", "az_raw", "gx_raw", "gy_raw"):
+        quiet.samples[field][m2] = np.median(quiet.samples[field][m2])
+    assert noise_behind_rejections(quiet, faces, limits) is None
+    assert noise_behind_rejections(recs[NOISY], faces, {}) is None  # no limit: nothing to blame

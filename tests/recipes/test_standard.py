@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from station.engine.plan import Calibrate, Move, Settle, Turn, VerifyPose, VerifyTurn
+from station.engine.plan import FILTER_SETTLE_S, Calibrate, Move, Settle, Turn, VerifyPose, VerifyTurn
 from station.recipes import (
     FACE_POSES,
     MANUAL_ORDER,
@@ -108,7 +108,10 @@ def test_predicted_duration_is_plausible(compiled):
     assert p.step_seconds[j] == pytest.approx(360 / 120 + 120 / 360 + OVERHEAD_S[Turn])
     n_verify = sum(isinstance(s, VerifyPose) for s in steps)
     assert p.captures == pytest.approx(16 * 2.0 + n_verify * 2.0)
-    assert p.settling == pytest.approx(sum(s.seconds for s in steps if isinstance(s, Settle)))
+    # the Settle steps, and before each verification window the rest of the filter's settle after the motion
+    # (the standard recipe settles 0.5 s after each verification move)
+    assert p.settling == pytest.approx(sum(s.seconds for s in steps if isinstance(s, Settle))
+                                       + n_verify * (FILTER_SETTLE_S - 0.5))
     assert p.total == pytest.approx(p.captures + p.motion + p.settling + p.overhead)
     assert p.total == pytest.approx(sum(p.step_seconds))
     assert len(p.step_seconds) == len(steps)
