@@ -8,19 +8,17 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /opt/ntars/src
-# the dependencies first (pinned with == in pyproject.toml), so a code change does not reinstall them
-COPY pyproject.toml ./
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
-        > /tmp/requirements.txt \
-    && pip install -r /tmp/requirements.txt \
-    && rm /tmp/requirements.txt
+# the dependencies first, exactly as locked (every package with its hash), so a code change does not reinstall them
+COPY requirements/lock.txt /tmp/lock.txt
+RUN pip install --require-hashes -r /tmp/lock.txt && rm /tmp/lock.txt
 
 COPY station station
 COPY fixtures fixtures
 COPY db db
 COPY web web
-# --no-deps: the pinned dependencies are installed above; the dashboard's pages are package data of `web`
-RUN pip install --no-deps . \
+# --no-deps: the locked dependencies are installed above (the build backend too); the dashboard's pages are
+# package data of `web`
+RUN pip install --no-deps --no-build-isolation . \
     && cd / && rm -rf /opt/ntars/src \
     && python -c 'import pathlib, web; assert (pathlib.Path(web.__file__).parent / "static/line.html").is_file()' \
     && station --version

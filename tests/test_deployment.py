@@ -485,7 +485,8 @@ def test_dockerfile():
     assert "station" in PYPROJECT["project"]["scripts"]
     runs = " ".join(i.args for i in ins if i.cmd == "RUN")
     assert re.search(r"pip install (--\S+ )*\.(\s|$)", runs), "the project itself must be pip-installed"
-    assert "dependencies" in runs, "the pinned dependencies come from pyproject.toml"
+    assert re.search(r"pip install --require-hashes -r \S*lock\.txt", runs), "the dependencies come from the lock"
+    assert "requirements/lock.txt" in " ".join(i.args for i in ins if i.cmd == "COPY")
     unpinned = [d for d in PYPROJECT["project"]["dependencies"] if "==" not in d]
     assert not unpinned, f"pyproject.toml dependencies not pinned: {unpinned}"
     # the wheel carries only .py files unless package data is declared: the dashboard's static files
