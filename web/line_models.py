@@ -49,6 +49,7 @@ class BayStatus(_Strict):
     progress: float = Field(0.0, ge=0.0, le=1.0)  # fraction of the plan's predicted duration done
     elapsed_s: float | None = Field(None, ge=0)  # on the fixture's clock
     expected_s: float | None = Field(None, ge=0)  # the recipe's predicted cycle time
+    last_cycle_s: float | None = Field(None, ge=0)  # the last plate's cycle, on the fixture's clock
     slots: list[SlotStatus] = Field(default_factory=list, max_length=64)
     alarms: list[Alarm] = Field(default_factory=list, max_length=50)
     changed_at: float = 0.0  # UNIX seconds of the last state or step change (for the live-delay figure)

@@ -55,6 +55,7 @@ class LastPlate:
     exit_status: str | None = None
     reason: str | None = None
     ended: float | None = None
+    cycle_s: float | None = None  # on the fixture's clock (the report's sim_seconds)
 
 
 class BayController:
@@ -306,7 +307,8 @@ class BayController:
         self.last = LastPlate(
             [{"slot": i + 1, "serial": s.serial or s.expected_serial, "outcome": str(s.outcome) if s.outcome else None,
               "failure_code": s.failure_code, "reason": s.failure_message, "run_id": str(result.run_ids[s.slot])}
-             for i, s in enumerate(rep.slots)], rep.exit_status, rep.reason, time.time())
+             for i, s in enumerate(rep.slots)], rep.exit_status, rep.reason, time.time(),
+            round(rep.sim_seconds, 2))
         if rep.exit_status == "error":
             self._fault("RUN_ERROR", rep.reason)
         elif any(s.failure_code == "ESTOP" for s in rep.slots):
@@ -348,7 +350,8 @@ class BayController:
         return {"bay": self.name, "state": state, "run_uid": e.run_uid if e is not None else None,
                 "recipe": self.ctx.plan.recipe_name, "operator": self.operator, "step": self.step,
                 "progress": round(progress, 4), "elapsed_s": round(elapsed, 2) if elapsed is not None else None,
-                "expected_s": round(pred.total, 2), "slots": slots, "alarms": list(self.alarms)[-50:],
+                "expected_s": round(pred.total, 2), "last_cycle_s": self.last.cycle_s, "slots": slots,
+                "alarms": list(self.alarms)[-50:],
                 "changed_at": self.changed_at, "plate_size": self.plate_size,
                 "accepts_batch": self.accepts_batch and self.state == "idle"}
 

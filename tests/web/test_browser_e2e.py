@@ -280,6 +280,13 @@ def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots)
     page.locator("#bay-state [data-state=idle]").wait_for(timeout=60_000)
     for i in range(1, UNITS + 1):
         page.locator(f"#result-{i} [data-outcome]").wait_for(timeout=5_000)
+    # the big screen says how long the plate took against the recipe's prediction: the fixture's clock is the
+    # simulated world's, so the cycle is the plan's whatever the host's load
+    last = line_page.locator("#bay-st-e2e-bay-1 .last-cycle")
+    last.wait_for(timeout=10_000)
+    cycle, expected = float(last.get_attribute("data-cycle")), float(last.get_attribute("data-expected"))
+    assert abs(cycle - expected) <= 0.03 * expected, (cycle, expected)
+    assert "Last cycle" in last.inner_text()
     steps = page.evaluate("window.__steps.filter(t => t.startsWith('Step '))")
     assert len(set(steps)) >= 5, steps
     outcomes = {i: page.locator(f"#result-{i} .outcome").get_attribute("data-outcome") for i in range(1, UNITS + 1)}

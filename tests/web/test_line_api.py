@@ -335,13 +335,15 @@ def test_dispatchers_add_work_to_the_answer(line):
 
 def test_station_goes_offline_after_offline_after_s(line):
     base, _app, st = line
+    olga = login(base, "olga")  # first: its password hashing may take longer than 0.6 s on a loaded host
     st.report()
-    olga = login(base, "olga")
-    c = olga.post("/api/v1/stations/st1/bays/A/commands", json={"type": "start", "serials": ["SN-1"]}).json()
-    time.sleep(0.4)
-    assert olga.get("/api/v1/line").json()["stations"][0]["online"] is True
-    time.sleep(0.4)  # 0.8 s of silence > 0.6 s
     view = olga.get("/api/v1/line").json()
+    assert view["stations"][0]["online"] is True, view["stations"][0]
+    c = olga.post("/api/v1/stations/st1/bays/A/commands", json={"type": "start", "serials": ["SN-1"]}).json()
+    deadline = time.monotonic() + 10.0
+    while (view := olga.get("/api/v1/line").json())["stations"][0]["online"]:  # silent from here on
+        assert time.monotonic() < deadline, "still online after 10 s of silence"
+        time.sleep(0.05)
     s, b = view["stations"][0], bay_of(view)
     assert s["online"] is False and s["age_s"] >= 0.6
     assert (b["state"], b["reported_state"]) == ("offline", "idle")

@@ -29,6 +29,9 @@ function bayCard(st, b) {
     inRun ? el("div", { class: "times" + (over ? " over" : "") },
       `Elapsed ${fmtDuration(b.elapsed_s)} / expected ${fmtDuration(b.expected_s)}`,
       over ? el("span", { class: "flag" }, " \u25B2 over time") : null) : null,
+    // between plates: how long the last one took against the recipe's prediction
+    !inRun && b.last_cycle_s ? el("div", { class: "times last-cycle", "data-cycle": b.last_cycle_s, "data-expected": b.expected_s ?? "" },
+      `Last cycle ${fmtDuration(b.last_cycle_s)} / expected ${fmtDuration(b.expected_s)}`) : null,
     el("div", { class: "slots" }, (b.slots || []).map(slotCell)),
     (b.alarms && b.alarms.length) ? el("ul", { class: "alarms" }, b.alarms.map(a =>
       el("li", { class: `alarm alarm-${a.severity}` }, el("span", { class: "shape", "aria-hidden": "true" }, a.severity === "fault" ? "\u25C6" : "\u25B2"),
