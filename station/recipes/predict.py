@@ -30,8 +30,8 @@ from .schema import MAX_TURN_VELOCITY_DPS
 # trips, the unit writes its NVM); read back is one request whose answer is a whole calibration set; a verify
 # is host-side arithmetic on samples already streamed.
 OVERHEAD_S: dict[type, float] = {
-    Move: 0.15,
-    Turn: 0.15,
+    Move: 0.10,
+    Turn: 0.10,
     Calibrate: 0.05,
     VerifyPose: 0.05,
     VerifyTurn: 0.05,
