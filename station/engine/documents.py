@@ -8,6 +8,7 @@ import asyncio
 import logging
 import time
 import uuid
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -66,26 +67,44 @@ Document = Start | Descriptor | EventPage | Stop
 
 
 class Subscription:
+    """One subscriber's queue. Unbounded (maxsize 0) it keeps everything. Bounded, it drops its oldest event
+    page when full, and never a start, descriptor or stop: those may take it past the bound (there are few),
+    and they keep their order with the pages around them."""
+
     def __init__(self, name: str, maxsize: int = 0) -> None:
         self.name = name
-        self.queue: asyncio.Queue[Document | None] = asyncio.Queue(maxsize)
+        self.maxsize = maxsize
+        self._docs: deque[Document | None] = deque()
+        self._ready = asyncio.Event()
         self.dropped = 0
 
-    def offer(self, doc: Document) -> None:
-        if self.queue.maxsize and self.queue.full():
-            # a live view only wants the latest state: drop the oldest page, never a start or stop
-            try:
-                old = self.queue.get_nowait()
-                if old is not None and old.kind != "event_page":
-                    self.queue.put_nowait(old)
-                    return
+    def offer(self, doc: Document | None) -> None:
+        full = self.maxsize and doc is not None and len(self._docs) >= self.maxsize
+        if full and not self._drop_oldest_page() and doc.kind == "event_page":
+            self.dropped += 1  # nothing but structure queued: the newest page is the one to lose
+            return
+        self._docs.append(doc)
+        self._ready.set()
+
+    def _drop_oldest_page(self) -> bool:
+        for i, old in enumerate(self._docs):
+            if old is not None and old.kind == "event_page":
+                del self._docs[i]
                 self.dropped += 1
-            except asyncio.QueueEmpty:
-                pass
-        self.queue.put_nowait(doc)
+                return True
+        return False
+
+    def qsize(self) -> int:
+        return len(self._docs)
+
+    async def get(self) -> Document | None:
+        while not self._docs:
+            self._ready.clear()
+            await self._ready.wait()
+        return self._docs.popleft()
 
     async def __aiter__(self):
-        while (doc := await self.queue.get()) is not None:
+        while (doc := await self.get()) is not None:
             yield doc
 
 
@@ -108,7 +127,7 @@ class DocumentBus:
 
     def close(self) -> None:
         for sub in list(self._subs):
-            sub.queue.put_nowait(None)
+            sub.offer(None)  # the end, past any bound
 
 
 def new_uid() -> str:
