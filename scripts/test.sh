@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Install everything the tests need, then run every check: ruff, the import-layer contracts, pytest.
+# Install everything the tests need, then run every check: ruff, the import-layer contracts, the type checker,
+# pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh dev
@@ -10,4 +11,5 @@ if [ ! -x /usr/bin/chromium ]; then
 fi
 .venv/bin/ruff check .
 .venv/bin/lint-imports
+.venv/bin/mypy  # [tool.mypy] in pyproject.toml: what it checks, and the modules not checked yet
 exec .venv/bin/pytest -q "$@"
