@@ -42,11 +42,8 @@ class Parameter:
 
 def judge(name: str, value: float | None, unit: str, low: float | None, high: float | None) -> Measurement:
     """PASS when the value is a finite number inside [low, high] (either bound may be open)."""
-    ok = value is not None and math.isfinite(value)
-    if ok and low is not None and value < low:
-        ok = False
-    if ok and high is not None and value > high:
-        ok = False
+    ok = value is not None and math.isfinite(value) and (low is None or value >= low) and \
+        (high is None or value <= high)
     return Measurement(name, None if value is None else float(value), unit, low, high,
                        Outcome.PASS if ok else Outcome.FAIL)
 
