@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from station.calib.fixture import FixtureModel
+from station.calib.ringdown import RingDown
 
 
 @dataclass(frozen=True)
@@ -60,4 +61,10 @@ def from_sim_truth(truth: dict) -> FixtureUse:
     """The simulated bay's true fixture (fixtures.fixture.FixtureModel.truth()): the accuracy benchmark's
     "given" model, the best a characterisation could find."""
     keys = ("level_x_deg", "level_y_deg", "outer_offset_deg", "inner_offset_deg", "nonorth_deg", "mounts_deg")
-    return FixtureUse({k: truth[k] for k in keys}, None, f"the simulated bay's truth ({truth.get('source')})")
+    model = {k: truth[k] for k in keys}
+    # the axes' ring-down (the recipe's model settles): a spring of compliance share c rings c·d/ω² per d
+    ring = {a: RingDown.from_compliance(ax["ring_hz"], ax["ring_damping"], ax["ring_compliance"]).as_dict()
+            for a in ("outer", "inner") if (ax := truth.get(a) or {}).get("ring_hz") and ax.get("ring_compliance")}
+    if ring:
+        model["ring"] = ring
+    return FixtureUse(model, None, f"the simulated bay's truth ({truth.get('source')})")

@@ -17,7 +17,7 @@ from station.devices.gimbal import GimbalDriver
 from station.devices.gimbal_profile import MoveInterrupted
 from station.devices.unit import UnitDriver
 from station.engine.documents import DocumentBus
-from station.engine.plan import Plan
+from station.engine.plan import Plan, resolve_settles
 from station.engine.runner import Engine, RunReport, StationInfo
 from station.engine.slots import UnitSlot
 from station.mcap_recorder import McapRecorder
@@ -100,8 +100,10 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
     slots = [UnitSlot(i, port, UnitDriver(port, time_scale=time_scale, clock=clock),
                       expected_serial=(bay.serials[i] if i < len(bay.serials) else None) or None)
              for i, port in enumerate(bay.unit_ports)]
+    use = _fixture_for(plan, info, writer, fixture)
+    plan = with_model_settles(plan, use or fixture)
     engine = Engine(plan, gimbal, slots, info, bus, time_scale, clock=clock)
-    engine.fixture = _fixture_for(plan, info, writer, fixture)
+    engine.fixture = use
     if engine.fixture is not None and not engine.fixture.ideal:
         gimbal.compensate = engine.fixture.fixture_model()
     mcap_path = runs_dir / f"{stamp}_{info.bay}_{engine.run_uid[:8]}.mcap"
@@ -134,6 +136,14 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
 
 def _ticks(slots: list[UnitSlot]) -> list[int | None]:
     return [getattr(s.driver.samples, "last_tick", None) if s.opened else None for s in slots]
+
+
+def with_model_settles(plan: Plan, use) -> Plan:
+    """`plan` with its model settles (`[motion] settle = "model"`) from the fixture model's ring-down, when the
+    run has a model that knows one (station.fixture_use.FixtureUse); else they keep their fixed seconds."""
+    if use is None or getattr(use, "ideal", True):
+        return plan
+    return resolve_settles(plan, use.fixture_model().settle_after)
 
 
 def _fixture_for(plan: Plan, info: StationInfo, writer, given):

@@ -21,6 +21,7 @@ import numpy as np
 
 from .accel import estimate_gravity_matrix
 from .model import AccelBiasScale, GravityMatrix, StaticCapture
+from .ringdown import RingDown, settle_after
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -1.0])
 
@@ -73,9 +74,25 @@ class FixtureModel:
     inner_offset_deg: float = 0.0
     nonorth_deg: float = 0.0
     mounts_deg: Mapping[int, tuple[float, float, float]] = field(default_factory=dict)  # slot -> rotvec
+    # the axes' ring-down after a move ("outer", "inner"), and/or a measured settle that overrides it
+    ring: Mapping[str, RingDown] = field(default_factory=dict)
+    settle_s: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mounts_deg", _frozen(self.mounts_deg))
+        stray = set(self.ring) - {"outer", "inner"}
+        if stray:
+            raise ValueError(f"fixture model: ring-down of unknown axis {sorted(stray)}; axes: outer, inner")
+        object.__setattr__(self, "ring", MappingProxyType(dict(self.ring)))
+        if self.settle_s is not None and not 0 <= self.settle_s <= 30:
+            raise ValueError(f"fixture model: settle_s must be within 0..30 s, got {self.settle_s}")
+
+    def settle_after(self, decel: tuple[float, float]) -> float | None:
+        """Seconds to wait after a motion that stopped (outer, inner) from `decel` deg/s² (0: that axis did not
+        move): the measured settle if the model has one, else its ring-down's; None if it knows neither."""
+        if self.settle_s is not None:
+            return self.settle_s
+        return settle_after(self.ring, decel) if self.ring else None
 
     def mount(self, slot: int | None) -> np.ndarray:
         """M_s (plate -> case); identity for a slot the model does not know, or None (the plate itself)."""
@@ -119,13 +136,18 @@ class FixtureModel:
         return {"level_x_deg": self.level_x_deg, "level_y_deg": self.level_y_deg,
                 "outer_offset_deg": self.outer_offset_deg, "inner_offset_deg": self.inner_offset_deg,
                 "nonorth_deg": self.nonorth_deg,
-                "mounts_deg": {str(k): list(v) for k, v in sorted(self.mounts_deg.items())}}
+                "mounts_deg": {str(k): list(v) for k, v in sorted(self.mounts_deg.items())},
+                **({"ring": {a: r.as_dict() for a, r in self.ring.items()}} if self.ring else {}),
+                **({"settle_s": self.settle_s} if self.settle_s is not None else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> FixtureModel:
+        settle = d.get("settle_s")
         return cls(**{k: float(d.get(k, 0.0)) for k in ("level_x_deg", "level_y_deg", "outer_offset_deg",
                                                           "inner_offset_deg", "nonorth_deg")},
-                   mounts_deg={int(k): tuple(v) for k, v in dict(d.get("mounts_deg", {})).items()})
+                   mounts_deg={int(k): tuple(v) for k, v in dict(d.get("mounts_deg", {})).items()},
+                   ring={a: RingDown.from_dict(r) for a, r in dict(d.get("ring") or {}).items()},
+                   settle_s=None if settle is None else float(settle))
 
 
 def case_gravity_targets(model: FixtureModel, slot: int, poses: Mapping[str, tuple[float, float]]

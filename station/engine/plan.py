@@ -3,12 +3,15 @@ files, so the same plan can be checked and timed without hardware."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 # the unit's attitude filter trails a move or a calibration step (τ ≈ 0.27 s): a verification window starts this
 # long after the motion ended, however short the recipe's settle (a 0.5 s settle left up to 0.1° in the window)
 FILTER_SETTLE_S = 1.5
+# `[motion] settle = "model"` without a fixture model (none known when the plan runs): today's fixed settle
+MODEL_SETTLE_FALLBACK_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -35,8 +38,13 @@ class Turn:
 
 @dataclass(frozen=True)
 class Settle:
+    """Wait `seconds`. With `decel` (deg/s² the motion before stopped each axis from, outer and inner; 0 for an
+    axis that did not move) the fixture model's ring-down decides the seconds (resolve_settles); `seconds` is
+    then what runs without a model."""
+
     seconds: float
     label: str = ""
+    decel: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -110,3 +118,17 @@ class Plan:
     capture_seconds: float = 2.0  # the unit's own capture after each calibration command
     max_attempts: int = 3
     settings: dict = field(default_factory=dict)  # recipe settings the engine reads (e.g. agreement k)
+
+
+def resolve_settles(plan: Plan, settle_for: Callable[[tuple[float, float]], float | None]) -> Plan:
+    """The plan with each model settle's seconds from `settle_for(decel)` (a fixture model's settle_after);
+    where it answers None (no ring-down known) the settle keeps its fixed seconds. The predictor and the engine
+    both read the resolved seconds."""
+    steps = []
+    for st in plan.steps:
+        if isinstance(st, Settle) and st.decel is not None:
+            t = settle_for(st.decel)
+            if t is not None:
+                st = replace(st, seconds=float(t), label=f"settle {t:.2f} s (fixture ring-down)", decel=None)
+        steps.append(st)
+    return replace(plan, steps=tuple(steps))

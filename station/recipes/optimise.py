@@ -36,7 +36,7 @@ tilt.stability still exercise."""
 
 from __future__ import annotations
 
-from station.engine.plan import Calibrate, Move, Plan, Settle, Turn, VerifyPose, VerifyTurn
+from station.engine.plan import MODEL_SETTLE_FALLBACK_S, Calibrate, Move, Plan, Settle, Turn, VerifyPose, VerifyTurn
 
 from . import schema as s
 from .motion import Goto, Group, Item, Leg, Spin, Visit, equivalent_poses, solve
@@ -75,7 +75,8 @@ def segments_of(steps: list[s.StepBase]) -> list[tuple[str | None, list[list[int
 
 
 def _item(st: s.StepBase, m: s.MotionSection, verified: bool, travel: float) -> Item | None:
-    settle = lambda o: m.settle if o is None else o  # noqa: E731
+    # a model settle is costed at its fallback: the optimiser runs before the fixture is known
+    settle = lambda o: (MODEL_SETTLE_FALLBACK_S if m.settle == "model" else m.settle) if o is None else o  # noqa: E731
     if isinstance(st, s.MoveStep):
         return Goto((st.outer, st.inner), Leg(st.velocity or m.velocity, st.accel or m.accel, settle(st.settle)))
     if isinstance(st, s.TurnStep):

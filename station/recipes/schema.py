@@ -67,7 +67,9 @@ class MotionSection(Strict):
     accel: Accel
     turn_velocity: TurnVelocity
     turn_accel: Accel | None = None  # default: accel
-    settle: SettleSeconds
+    # seconds after every move and turn, or "model": the fixture model's ring-down for each motion's
+    # deceleration (the fixed fallback when no model is known: station.engine.plan.MODEL_SETTLE_FALLBACK_S)
+    settle: SettleSeconds | Literal["model"]
     # the motion optimiser (optimise.py): reorder the free captures, pick equivalent poses and turn directions
     optimise: bool = True
     # also let it use poses that differ by a rotation about the vertical: the same gravity on an ideal fixture,

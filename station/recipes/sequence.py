@@ -5,6 +5,7 @@ and pitches, verification before save."""
 from __future__ import annotations
 
 from station.engine.plan import (
+    MODEL_SETTLE_FALLBACK_S,
     Calibrate,
     Checkpoint,
     Move,
@@ -115,7 +116,7 @@ class Sequencer:
         self.emit(turn)
         self.turns_since_cal.append((i, turn))
         self.pos[k] = end
-        self.settle_after(st.settle)
+        self.settle_after(st.settle, a, (k == 0, k == 1))
 
     def _settle(self, i: int, st: s.SettleStep) -> None:
         self.emit(Settle(st.seconds, st.label or f"settle {st.seconds:g} s"))
@@ -235,8 +236,9 @@ class Sequencer:
         v, a = st.velocity or self.m.velocity, st.accel or self.m.accel
         self.warn_fast(i, v, a)
         self.emit(Move(target[0], target[1], v, a, label))
+        moved = (True, True) if self.pos is None else (self.pos[0] != target[0], self.pos[1] != target[1])
         self.pos = list(target)
-        self.settle_after(st.settle)
+        self.settle_after(st.settle, a, moved)
 
     def warn_fast(self, i: int, v: float, a: float) -> None:
         lim = DEFAULT_PROFILE.outer
@@ -246,7 +248,15 @@ class Sequencer:
                 f"{lim.max_velocity:g} °/s, {lim.max_accel:g} °/s²; the drive clamps them"
             )
 
-    def settle_after(self, override: float | None) -> None:
+    def settle_after(self, override: float | None, accel: float, moved: tuple[bool, bool]) -> None:
+        """The settle after a motion: the step's own or [motion]'s seconds, or with `settle = "model"` the
+        fixture model's for this motion's deceleration (the drive's: the commanded one within its maximum)."""
+        if override is None and self.m.settle == "model":
+            lims = (DEFAULT_PROFILE.outer, DEFAULT_PROFILE.inner)
+            decel = tuple(min(accel, lim.max_accel) if m else 0.0 for m, lim in zip(moved, lims, strict=True))
+            self.emit(Settle(MODEL_SETTLE_FALLBACK_S, f"settle (fixture model; {MODEL_SETTLE_FALLBACK_S:g} s "
+                             "without one)", decel=decel))
+            return
         seconds = self.m.settle if override is None else override
         if seconds > 0:
             self.emit(Settle(seconds, f"settle {seconds:g} s"))
