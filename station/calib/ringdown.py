@@ -12,10 +12,10 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-# The unit rejects a capture as MOVED when a 50 ms block of its gyro mean is 1.5 deg/s from the capture's mean
+# The unit rejects a capture as MOVED when a 50 ms block of its gyro mean is 2 deg/s from the capture's mean
 # (docs/protocol.md). A settle waits until the ring's rate is a fifth of that: the block means then stay under
-# 0.3 deg/s however the ring's phase falls, and the host's own static check (quarters) sees nothing.
-UNIT_VIBRATION_DPS = 1.5
+# 0.4 deg/s however the ring's phase falls, and the host's own static check (quarters) sees nothing.
+UNIT_VIBRATION_DPS = 2.0
 SETTLE_RATE_DPS = UNIT_VIBRATION_DPS / 5
 
 
