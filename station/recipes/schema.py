@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainValidator, model_validator
 
 from .poses import FACES, TRAVEL_LIMIT_DEG
 
@@ -41,6 +41,14 @@ def _rate(v: int) -> int:
     return v
 
 
+def _motion_settle(v: object) -> float | str:
+    if v == "model":
+        return "model"
+    if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= 30:
+        raise ValueError(f'must be seconds (0 to 30) or "model" (from the fixture model\'s ring-down), got {v!r}')
+    return float(v)
+
+
 Angle = Annotated[float, AfterValidator(_within_wrap)]
 Pose = Annotated[list[Angle], Field(min_length=2, max_length=2)]  # [outer, inner]
 Velocity = Annotated[float, Field(gt=0, le=360)]  # deg/s
@@ -69,7 +77,7 @@ class MotionSection(Strict):
     turn_accel: Accel | None = None  # default: accel
     # seconds after every move and turn, or "model": the fixture model's ring-down for each motion's
     # deceleration (the fixed fallback when no model is known: station.engine.plan.MODEL_SETTLE_FALLBACK_S)
-    settle: SettleSeconds | Literal["model"]
+    settle: Annotated[float | Literal["model"], PlainValidator(_motion_settle)]
     # the motion optimiser (optimise.py): reorder the free captures, pick equivalent poses and turn directions
     optimise: bool = True
     # also let it use poses that differ by a rotation about the vertical: the same gravity on an ideal fixture,

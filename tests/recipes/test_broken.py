@@ -21,7 +21,7 @@ MOVE0 = 'kind = "move"\nouter = 0.0\ninner = 0.0'
 
 CASES = {
     # name: (recipe text, field, words in the problem)
-    "unknown key": (edit("settle = 0.5 ", "setle = 0.5 "), "motion.setle", "unknown key"),
+    "unknown key": (edit("settle = \"model\" ", "setle = \"model\" "), "motion.setle", "unknown key"),
     "unknown step key": (
         edit('phase = "gyro-bias"', 'phase = "gyro-bias"\nfcae = "+z"'),
         "steps[0].fcae",
@@ -195,7 +195,7 @@ def test_the_examples_message_shape(tmp_path):
 
 
 def test_several_problems_are_all_kept(tmp_path):
-    path = write(tmp_path, edit("rate_hz = 500", "rate_hz = 30").replace("settle = 0.5 ", "setle = 0.5 "))
+    path = write(tmp_path, edit("rate_hz = 500", "rate_hz = 30").replace("settle = \"model\" ", "setle = \"model\" "))
     with pytest.raises(RecipeError) as info:
         compile_recipe(path)
     fields = [info.value.field] + [f for f, _ in info.value.more]
