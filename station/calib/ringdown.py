@@ -3,7 +3,7 @@
 The plate on a compliant drive is a damped spring: a stop from a deceleration d (deg/s²) leaves it ringing at
 ω = 2π·hz with damping ratio ζ, angle amplitude A = k·d (k = deg_per_dps2, c/ω² for a drive whose compliance
 share is c) and rate amplitude A·ω, decaying as exp(−ζωt). A unit's gyro sees the rate; the accelerometer at
-a distance r from the axis sees r·A·ω² besides the tilt (docs/calibration-math.md, "Ring-down and settle").
+a distance r from the axis sees r·A·ω² besides the tilt (docs/simulator.md, "What a ring does to a unit").
 A settle lasts until the rate's envelope has fallen to `rate_dps`."""
 
 from __future__ import annotations
