@@ -59,9 +59,11 @@ def _geometry_lines(model: dict) -> list[str]:
             lines.append(f"  {key:<18} {model[key]:+.4f}°" + (f" ± {s:.4f}" if isinstance(s, int | float) else ""))
     for slot, rv in sorted((model.get("mounts_deg") or {}).items(), key=lambda kv: int(kv[0])):
         lines.append(f"  mount slot {int(slot) + 1:<7} ({', '.join(f'{x:+.4f}' for x in rv)})° rotvec")
-    for key in ("ring_hz", "ring_damping", "settle_s"):
-        if key in model:
-            lines.append(f"  {key:<18} {model[key]}")
+    for axis, r in sorted((model.get("ring") or {}).items()):
+        lines.append(f"  ring {axis:<13} {r['hz']:.2f} Hz, ζ {r['damping']:.3f}, "
+                     f"{r['deg_per_dps2'] * 360:.3f}° after a stop from 360 °/s²")
+    if model.get("settle_s") is not None:
+        lines.append(f"  {'settle_s':<18} {model['settle_s']} s (measured: every model settle)")
     return lines
 
 
