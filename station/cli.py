@@ -63,7 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     chk = rs.add_parser("check", help="validate a recipe and print its plan with the predicted duration")
     chk.add_argument("file")
     chk.add_argument("--json", action="store_true")
-    chk.set_defaults(func=lambda a: _lazy("station.recipes.check", "check_command")(a.file, a.json))
+    chk.add_argument("--fixture-model", metavar="FILE", default=None,
+                     help='predict a settle = "model" recipe with this fixture model\'s ring-down (JSON)')
+    chk.set_defaults(func=_recipe_check)
 
     u = sub.add_parser("unit", help="bench work on one unit")
     u.add_argument("action", choices=("info", "stream", "cal-get", "reset"))
@@ -110,6 +112,19 @@ def _lazy(module: str, name: str):
     import importlib
 
     return getattr(importlib.import_module(module), name)
+
+
+def _recipe_check(args) -> int:
+    settle_for = None
+    if args.fixture_model is not None:
+        from station.fixture_use import from_file
+
+        try:
+            settle_for = from_file(args.fixture_model).fixture_model().settle_after
+        except ValueError as exc:
+            print(f"station: {exc}", file=sys.stderr)
+            return 2
+    return _lazy("station.recipes.check", "check_command")(args.file, args.json, settle_for)
 
 
 def cmd_run(args) -> int:

@@ -12,7 +12,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from station.engine.plan import Plan
+from station.engine.plan import Plan, resolve_settles
 
 from .compiler import compile_recipe
 from .errors import RecipeError
@@ -22,8 +22,9 @@ EXIT_OK = 0
 EXIT_INVALID = 2
 
 
-def check_command(path: str | Path, json_out: bool = False) -> int:
-    """0 when the recipe compiles (warnings allowed), 2 when it does not."""
+def check_command(path: str | Path, json_out: bool = False, settle_for=None) -> int:
+    """0 when the recipe compiles (warnings allowed), 2 when it does not. `settle_for` (a fixture model's
+    settle_after) gives the model settles their seconds, as a run with that model would."""
     try:
         plan, warnings = compile_recipe(path)
     except RecipeError as e:
@@ -33,6 +34,8 @@ def check_command(path: str | Path, json_out: bool = False) -> int:
             err = Console(stderr=True, highlight=False)
             err.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True)
         return EXIT_INVALID
+    if settle_for is not None:
+        plan = resolve_settles(plan, settle_for)
     pred = predict(plan)
     if json_out:
         print(json.dumps(_as_json(plan, pred, warnings), ensure_ascii=False))

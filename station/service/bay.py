@@ -67,6 +67,7 @@ class BayController:
         self.fixture_id = fixture_id or (f"sim-{name}" if sim is not None else name)
         self.state = "idle"
         self.engine = None
+        self.prediction = None  # the running plate's: its plan's settles from the run's fixture model
         self.task: asyncio.Task | None = None
         self.serials: list[str | None] = []
         self.operator: str | None = None
@@ -275,6 +276,7 @@ class BayController:
             # the journal stays: the next start records these units as interrupted
         finally:
             self.engine = None
+            self.prediction = None
             self.step = None
             self.plates_done += 1
             if self.state not in ("faulted",):
@@ -285,6 +287,10 @@ class BayController:
 
     def _on_engine(self, engine) -> None:
         self.engine = engine
+        if engine.plan is not self.ctx.plan:  # run_plate resolved the model settles: progress by those seconds
+            from station.recipes.predict import predict
+
+            self.prediction = predict(engine.plan)
         self.ctx.journal.update(self.name, run_uid=engine.run_uid)
 
     def _observer(self, bus) -> asyncio.Task:
@@ -328,8 +334,8 @@ class BayController:
             self.ctx.notify()
 
     def status(self) -> dict:
-        pred = self.ctx.prediction
         e = self.engine
+        pred = self.prediction if e is not None and self.prediction is not None else self.ctx.prediction
         elapsed = e.now() if e is not None else None
         progress = 0.0
         if self.step is not None and pred.total > 0:

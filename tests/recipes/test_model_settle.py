@@ -4,6 +4,7 @@ waits, and without a model the fixed fallback runs."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -14,7 +15,7 @@ from station.engine.plan import MODEL_SETTLE_FALLBACK_S, Move, Settle, Turn, res
 from station.recipes import compile_recipe, predict
 from station.recipes.errors import RecipeError
 from station.runs import with_model_settles
-from tests.recipes.helpers import standard_text, write
+from tests.recipes.helpers import STANDARD, standard_text, write
 
 OUTER = RingDown.from_compliance(5.5, 0.22, 0.9)
 INNER = RingDown.from_compliance(6.5, 0.28, 0.85)
@@ -111,3 +112,19 @@ def test_model_dict_round_trips_and_bad_ring_is_refused():
 def test_a_bad_motion_settle_is_a_clear_error(tmp_path, value):
     with pytest.raises(RecipeError, match=r'motion\.settle.*seconds \(0 to 30\) or "model"'):
         standard(tmp_path, **{'settle = "model"': f"settle = {value}"})
+
+
+def test_recipe_check_predicts_with_a_fixture_models_settles(tmp_path, capsys):
+    from station.cli import main
+
+    model = tmp_path / "model.json"
+    model.write_text(json.dumps(MODEL.as_dict()), encoding="utf-8")
+    assert main(["recipe", "check", str(STANDARD), "--json"]) == 0
+    fixed = json.loads(capsys.readouterr().out)
+    assert main(["recipe", "check", str(STANDARD), "--json", "--fixture-model", str(model)]) == 0
+    with_model = json.loads(capsys.readouterr().out)
+    want = predict(resolve_settles(compile_recipe(STANDARD)[0], MODEL.settle_after))
+    assert with_model["prediction"]["total_s"] == pytest.approx(want.total)
+    assert want.total < fixed["prediction"]["total_s"]
+    assert main(["recipe", "check", str(STANDARD), "--fixture-model", str(tmp_path / "none.json")]) == 2
+    assert "fixture model" in capsys.readouterr().err
