@@ -31,6 +31,9 @@ CHECK_POSES = [(0, 0), (180, 180), (90, 0), (270, 0), (0, 90), (0, 270)]
 APPROACH_DEG = 3.0  # every pose from 3° below on both axes
 SETTLE_S = 0.5  # the recipe's settle: covers a realistic fixture's ring-down (tests/fixtures)
 CAPTURE_S = 2.0
+# the ring-down: a stop of each axis alone from the recipe's 360 °/s², then 2 s of the units' gyros
+RING_MOVES = [((90.0, 0.0), (0.0, 0.0)), ((0.0, 90.0), (0.0, 0.0))]  # (target, back), each from level
+RING_LISTEN_S = 2.0
 CHECK_LIMIT_DEG = 0.02  # the RMS of a check's residuals; 2 s captures have about 0.012° of noise each
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -225,6 +228,33 @@ class Session:
                                   seat_deg, r.serial))
         return out
 
+    async def ring_settle(self, progress) -> float:
+        """The fixture's settle, measured: each axis stops alone from 360 °/s² with the reference units
+        streaming, and station.calib.ringdown.measured_settle says how long after in-position their gyros
+        took to be still; the longest of every unit and axis."""
+        from station.calib.ringdown import measured_settle
+        from station.protocol.messages import Content
+
+        n, worst = round(RING_LISTEN_S * 500), 0.0
+        await self.gimbal.move_to(0.0, 0.0, velocity=180.0, accel=360.0)
+        for target, back in RING_MOVES:
+            for r in self.refs:
+                await r.driver.stream_start(500, int(Content.CAL))
+            await self.gimbal.move_to(*target, velocity=180.0, accel=360.0)
+            firsts = {r.serial: r.driver.samples.unwrap((await r.driver.status()).tick) + 1 for r in self.refs}
+            await self.sleep(RING_LISTEN_S)
+            deadline = self.clock.now() + 5.0
+            for r in self.refs:
+                while len(rec := r.driver.samples.window(firsts[r.serial], firsts[r.serial] + n)) < n:
+                    if self.clock.now() > deadline:
+                        raise FixtureRunError(f"slot {r.slot + 1} ({r.serial}): samples stopped arriving")
+                    await self.clock.sleep(0.02)
+                await r.driver.stream_stop()
+                worst = max(worst, measured_settle(np.stack([rec["gx"], rec["gy"]], axis=1), 500.0))
+            progress(f"ring-down after a stop at {target}: settle {worst:.2f} s so far")
+            await self.gimbal.move_to(*back, velocity=180.0, accel=360.0)
+        return worst
+
     async def run_poses(self, poses, seat_deg: float, progress) -> list[RefCapture]:
         caps = []
         for k, (o, i) in enumerate(poses):
@@ -274,13 +304,14 @@ async def _characterise(args, slots: list[int]) -> int:
     store = _store(args)
     try:
         async with Session(args, slots) as s:
+            settle = await s.ring_settle(_progress(args))
             caps = await s.run_poses(CHAR_POSES, 0.0, _progress(args))
             await s.reseat(180.0)
             caps += await s.run_poses(CHAR_POSES, 180.0, _progress(args))
             if s.sim is not None:
                 await s.reseat(0.0)
         fit = characterise(caps)
-        model = model_document(fit, _fixture_id(args), args.technician, slots)
+        model = {**model_document(fit, _fixture_id(args), args.technician, slots), "settle_s": settle}
         path, sha = _recording(args, "characterise", {"fixture_id": _fixture_id(args), "poses": CHAR_POSES,
                                                       "captures": _caps_json(caps), "model": model})
         if store is not None:
@@ -322,6 +353,8 @@ def _print_model(model: dict, path: Path) -> None:
     for name, why in model["unobservable"].items():
         print(f"  {name:<18} unobservable: {why}")
     print(f"  residual RMS {model['residual_rms_deg']:.4f}°, χ²/dof {model['chi2'] / model['dof']:.2f}")
+    if model.get("settle_s") is not None:
+        print(f"  settle after a move {model['settle_s']:.2f} s (measured ring-down)")
     print(f"recording: {path}")
 
 

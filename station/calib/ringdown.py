@@ -12,6 +12,8 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 # The unit rejects a capture as MOVED when a 50 ms block of its gyro mean is 2 deg/s from the capture's mean
 # (docs/protocol.md). A settle waits until the ring's rate is a fifth of that: the block means then stay under
 # 0.4 deg/s however the ring's phase falls, and the host's own static check (quarters) sees nothing.
@@ -67,3 +69,25 @@ def settle_after(rings: Mapping[str, RingDown], decel: tuple[float, float],
     the longer of the two axes' rings."""
     return max((rings[a].settle_s(d, rate_dps) for a, d in zip(("outer", "inner"), decel, strict=True)
                 if d > 0 and a in rings), default=0.0)
+
+
+BLOCK_S = 0.05  # the unit's vibration blocks (25 samples at 500 Hz)
+SETTLE_MARGIN_S = 0.1  # a measured settle's margin: the in-position poll's latency varies by up to 50 ms
+
+
+def measured_settle(gyro: np.ndarray, rate_hz: float, rate_dps: float = SETTLE_RATE_DPS,
+                    tail_s: float = 0.5) -> float:
+    """The settle a stop needs, from a unit's gyro (N, axes; deg/s) streamed from the moment the gimbal reported
+    in-position: the end of the last 50 ms block whose mean is more than `rate_dps` from the still rate (the mean
+    of the last `tail_s`), plus SETTLE_MARGIN_S; SETTLE_MARGIN_S when no block is. Model-free: it measures the
+    fixture as the unit's own check sees it."""
+    g = np.asarray(gyro, dtype=float)
+    n = max(1, round(BLOCK_S * rate_hz))
+    tail = max(n, round(tail_s * rate_hz))
+    if g.ndim != 2 or len(g) < tail + 2 * n:
+        raise ValueError(f"a measured settle needs at least {(tail + 2 * n) / rate_hz:.2f} s of samples")
+    still = g[-tail:].mean(axis=0)
+    k = (len(g) - tail) // n
+    blocks = g[: k * n].reshape(k, n, -1).mean(axis=1)
+    loud = np.flatnonzero(np.max(np.abs(blocks - still), axis=1) > rate_dps)
+    return (0.0 if loud.size == 0 else (loud[-1] + 1) * n / rate_hz) + SETTLE_MARGIN_S

@@ -115,3 +115,18 @@ def test_usage_errors_are_one_line(tmp_path, capsys):
     assert main(["check", *_sim(tmp_path)]) == 2  # --no-records and no --model: nothing to check against
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "--unit" in err[0] and "--model" in err[1]
+
+
+def test_characterise_measures_the_settle_of_the_ring_down(characterised):
+    """The model's settle_s (measured from the reference units' gyros after a stop of each axis) covers the
+    simulated fixture's ring: at least the time the true ring needs to be under the unit's vibration limit, at
+    most the time to a fifth of it (what the model settles aim at) plus the measurement's block and margin."""
+    from station.calib.ringdown import BLOCK_S, SETTLE_MARGIN_S, UNIT_VIBRATION_DPS, RingDown
+
+    _, out = characterised
+    settle = StationModel.from_dict(json.loads(out.read_text())).settle_s
+    fx = FixtureModel.draw(FIXTURE_SEED)
+    rings = [RingDown.from_compliance(a.ring_hz, a.ring_damping, a.ring_compliance) for a in (fx.outer, fx.inner)]
+    needed = max(r.settle_s(360.0, UNIT_VIBRATION_DPS) for r in rings)
+    aimed = max(r.settle_s(360.0) for r in rings)
+    assert needed < settle <= aimed + BLOCK_S + SETTLE_MARGIN_S, (settle, needed, aimed)
