@@ -340,8 +340,9 @@ def _verify(rec: UnitRecording, st: _Stream, jd: _Judge, notes: list[str]) -> No
 def noise_behind_rejections(rec: UnitRecording, windows: list[Window], limits: dict[str, Limit]):
     """The noise measurement that fails in every one of the captures the firmware rejected as moved, or None.
 
-    The firmware's check compares quarter means, and a sensor ten times too noisy trips it though the plate is
-    still: then the noise, not a knock, is the reason to report. A knock disturbs one capture, not each retry."""
+    The firmware's check compares quarter means (and 50 ms gyro blocks), and a sensor ten times too noisy can
+    trip it though the plate is still: then the noise, not a knock, is the reason to report. A knock (or the
+    fixture's ring after a move) disturbs one capture, not each retry."""
     st = _Stream(rec)
     failed: Measurement | None = None
     for w in windows:
