@@ -2,9 +2,11 @@
 standard recipe's cycle time with its breakdown.
 
     .venv/bin/python -m benchmarks.bench_station accuracy --plates 13 --speed 10     # 104 units
-    .venv/bin/python -m benchmarks.bench_station accuracy --plates 5 --fixture-seeds 3 --speed 10
-        # 5 plates on each of 3 realistic fixtures (120 units), case frame with the true fixture model and
-        # fixture frame (no model) side by side; errors in the case frame
+    nice -n 10 .venv/bin/python -m benchmarks.bench_station accuracy --plates 5 --fixture-seeds 3 --speed 4 \
+        --results /tmp/case.jsonl
+        # each of 3 realistic fixtures characterised, then 5 plates on each (120 units) in the case frame with
+        # the characterised model, with the true one, and in the fixture frame (no model), side by side;
+        # errors in the case frame (benchmarks/bench_case.py); resumes from --results
     .venv/bin/python -m benchmarks.bench_station cycle --speed 2                      # one plate of 8
     .venv/bin/python -m benchmarks.bench_station cycle --speed 2 --optimise off       # the steps as written
 
@@ -18,6 +20,7 @@ import asyncio
 import json
 import math
 import re
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from benchmarks import bench_case
 from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
 from tests.station.plate import STANDARD, run_sim_plate
@@ -65,71 +69,6 @@ def unit_errors(unit, truth: dict, slot) -> dict:
 def _polar(m: np.ndarray) -> np.ndarray:
     u, _, vt = np.linalg.svd(m)
     return u @ vt
-
-
-def case_level_error(unit, truth: dict) -> list[float]:
-    """|roll|, |pitch| (deg) the unit reports with its saved calibration when its case is truly level: its true
-    sensor model (bias, and K_case = `ideal_accel_matrix_case`, raw = inv(K_case)·g + bias) through the
-    stored correction G·diag(1/scale)·(raw − bias)."""
-    from station.calib.attitude import roll_pitch
-
-    cal = unit.nvm.cal
-    g_case = np.array([0.0, 0.0, -1.0])
-    raw = np.linalg.solve(np.array(truth["ideal_accel_matrix_case"]), g_case) + np.array(truth["accel_bias"])
-    out = cal.accel_matrix @ ((raw - cal.accel_bias) / cal.accel_scale)
-    return [abs(float(x)) for x in roll_pitch(out)]
-
-
-async def _fixture_plate(tmp: Path, speed: float, seed: int, fixture_seed: int, frame: str, units: int = 8):
-    """One plate of 8 on the realistic fixture `fixture_seed`; frame "case" calibrates with the bay's true
-    fixture model (given), "fixture" without any (today's behaviour)."""
-    from fixtures.bay import BaySettings, SimBay
-    from station.engine.runner import StationInfo
-    from station.fixture_use import from_sim_truth
-    from station.runs import BayEndpoints, run_plate
-
-    text = STANDARD.read_text(encoding="utf-8")
-    path = tmp / f"standard-{frame}.toml"
-    path.write_text(text + f'\n[calibration]\nframe = "{frame}"\n', encoding="utf-8")
-    plan, _ = compile_recipe(path)
-    settings = BaySettings(units=units, speed=speed, seed=seed, modbus_port=0, fixture_seed=fixture_seed)
-    async with SimBay(settings) as bay:
-        ep = bay.endpoints()
-        endpoints = BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", [u["port"] for u in ep["units"]],
-                                 [u["serial"] for u in ep["units"]])
-        fixture = from_sim_truth(bay.fixture.truth()) if frame == "case" else None
-        result = await run_plate(plan, endpoints, StationInfo(operator="bench"), tmp, None, time_scale=speed,
-                                 fixture=fixture)
-        return result, bay
-
-
-async def case_accuracy(plates: int, fixture_seeds: int, speed: float) -> dict:
-    """Case-frame level roll/pitch over `plates` plates on each of `fixture_seeds` realistic fixtures, with
-    the fixture model (frame "case") and without (frame "fixture"), the same units in both."""
-    out: dict = {"speed": speed, "fixture_seeds": [], "frames": {}}
-    for frame in ("case", "fixture"):
-        errs: list[float] = []
-        outcomes, failures = [], []
-        for k in range(fixture_seeds):
-            fseed = 9001 + k  # seeds the tests do not use
-            for p in range(plates):
-                seed = 500 + 10 * k + p
-                with tempfile.TemporaryDirectory() as tmp:
-                    result, bay = await _fixture_plate(Path(tmp), speed, seed, fseed, frame)
-                for slot, unit in zip(result.report.slots, bay.units, strict=True):
-                    outcomes.append(str(slot.outcome))
-                    if slot.outcome != "PASS":
-                        failures.append(f"fixture {fseed} seed {seed} {slot.name}: {slot.failure_code}: "
-                                        f"{slot.failure_message}")
-                        continue
-                    errs.extend(case_level_error(unit, bay.truth(unit.serial)))
-            if fseed not in out["fixture_seeds"]:
-                out["fixture_seeds"].append(fseed)
-        out["frames"][frame] = {
-            "units": len(outcomes), "passed": outcomes.count("PASS"), "failures": failures,
-            "case_level_roll_pitch_deg": {"median": float(np.median(errs)), "p95": float(np.percentile(errs, 95)),
-                                          "max": float(np.max(errs))} if errs else None}
-    return out
 
 
 async def accuracy(plates: int, speed: float, optimise: bool = True) -> dict:
@@ -231,10 +170,22 @@ def main() -> None:
     p.add_argument("--plates", type=int, default=13)
     p.add_argument("--speed", type=float, default=10)
     p.add_argument("--optimise", choices=("on", "off"), default="on", help="the recipe's [motion] optimise")
+    p.add_argument("--results", type=Path, default=None, metavar="FILE",
+                   help="--fixture-seeds: JSON lines of every finished plate, resumed from if it exists")
+    p.add_argument("--columns", default=",".join(bench_case.COLUMNS),
+                   help="--fixture-seeds: which of characterised,truth,fixture to run")
     a = p.parse_args()
     opt = a.optimise == "on"
     if a.what == "accuracy" and a.fixture_seeds:
-        out = asyncio.run(case_accuracy(a.plates, a.fixture_seeds, a.speed))
+        cpu, wall = time.process_time(), time.monotonic()
+        try:
+            out = asyncio.run(bench_case.case_accuracy(a.plates, a.fixture_seeds, a.speed, a.results,
+                                                       tuple(c for c in a.columns.split(",") if c),
+                                                       progress=bench_case.progress_to_stderr))
+        except ValueError as exc:
+            p.error(str(exc))
+        out["this_command"] = {"cpu_s": time.process_time() - cpu, "wall_s": time.monotonic() - wall}
+        print(bench_case.table(out), file=sys.stderr)
     else:
         out = asyncio.run(accuracy(a.plates, a.speed, opt) if a.what == "accuracy" else cycle(a.speed, opt))
     print(json.dumps(out, indent=1))

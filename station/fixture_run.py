@@ -270,15 +270,22 @@ def _progress(args):
 
 
 # ---- characterise ----------------------------------------------------------------------------------------
+async def characterisation_captures(s: Session, progress) -> list[RefCapture]:
+    """The characterisation routine: CHAR_POSES, the technician re-seats the reference units 180°, CHAR_POSES
+    again (benchmarks/bench_case.py runs the same on simulated fixtures)."""
+    caps = await s.run_poses(CHAR_POSES, 0.0, progress)
+    await s.reseat(180.0)
+    caps += await s.run_poses(CHAR_POSES, 180.0, progress)
+    if s.sim is not None:
+        await s.reseat(0.0)
+    return caps
+
+
 async def _characterise(args, slots: list[int]) -> int:
     store = _store(args)
     try:
         async with Session(args, slots) as s:
-            caps = await s.run_poses(CHAR_POSES, 0.0, _progress(args))
-            await s.reseat(180.0)
-            caps += await s.run_poses(CHAR_POSES, 180.0, _progress(args))
-            if s.sim is not None:
-                await s.reseat(0.0)
+            caps = await characterisation_captures(s, _progress(args))
         fit = characterise(caps)
         model = model_document(fit, _fixture_id(args), args.technician, slots)
         path, sha = _recording(args, "characterise", {"fixture_id": _fixture_id(args), "poses": CHAR_POSES,

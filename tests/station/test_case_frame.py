@@ -8,7 +8,7 @@ import asyncio
 
 import numpy as np
 
-from benchmarks.bench_station import _fixture_plate
+from benchmarks.bench_case import fixture_plate as _fixture_plate
 from station.calib.attitude import roll_pitch
 
 
