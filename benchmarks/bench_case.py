@@ -7,7 +7,8 @@ to three columns on that same fixture with the same units:
     truth          frame "case" with the simulator's true model (separates characterisation from calibration)
     fixture        frame "fixture", no model (the behaviour before fixture models)
 
-The error is the case-frame truth: each passed unit's saved calibration applied to its true sensor model with
+A rejected unit is a good one unless its true parameters are outside the recipe's limits. The error is the
+case-frame truth: each passed unit's saved calibration applied to its true sensor model with
 its case truly level, |roll| and |pitch| of what it then reports. Every characterisation and plate is a line of
 the results file (JSON lines) as soon as it is done: a run that is stopped resumes where it was."""
 
@@ -210,7 +211,29 @@ async def case_accuracy(plates: int, fixture_seeds: int, speed: float, results: 
         return summarise(asked, columns, units)
 
 
+def true_out_of_spec(fixture_seed: int, seed: int, index: int, serial: str, limits) -> list[str]:
+    """The unit's TRUE parameters that are outside the recipe's limits (the simulator draws gyro scales from
+    N(1, 0.02): about 2 % of units are truly beyond ±5 %): rejecting such a unit is right. The unit's truth is
+    the bay's (fixtures.bay: its error model from the plate's seed and serial, its slot's mounting)."""
+    from fixtures.fixture import FixtureModel as SimFixture
+    from fixtures.unit.model import ErrorModel
+
+    t = ErrorModel.draw(seed, serial).truth(SimFixture.draw(fixture_seed).mount(index))
+    true = {"gyro.scale": t["gyro_effective_scale"], "gyro.bias": t["gyro_bias"], "accel.bias": t["accel_bias"],
+            "accel.scale": t["accel_scale"]}
+    out = []
+    for name, values in true.items():
+        for axis, v in zip("xyz", values, strict=False):
+            lim = limits.get(f"{name}.{axis}")
+            if lim is not None and not ((lim.low is None or v >= lim.low) and (lim.high is None or v <= lim.high)):
+                out.append(f"{name}.{axis} = {v:.4f}")
+    return out
+
+
 def summarise(rows: list[dict], columns=COLUMNS, units: int = UNITS) -> dict:
+    """Per column: units, passed, good units rejected (true parameters in spec), truly out-of-spec units
+    rejected and passed, the case-frame level error of the passed ones; the characterisations' errors."""
+    limits = compile_recipe(STANDARD)[0].limits
     chars = [r for r in rows if r["kind"] == "characterisation" and r["units"] == units]
     out: dict = {"fixture_seeds": sorted({r["fixture_seed"] for r in rows}),
                  "cpu_s": sum(r["cpu_s"] for r in rows), "columns": {}, "characterisation": {}}
@@ -218,11 +241,18 @@ def summarise(rows: list[dict], columns=COLUMNS, units: int = UNITS) -> dict:
         plates = [r for r in rows if r["kind"] == "plate" and r["column"] == col and len(r["units"]) == units]
         us = [u for r in plates for u in r["units"]]
         errs = [e for u in us if u["case_level_deg"] for e in u["case_level_deg"]]
-        passed = sum(u["outcome"] == "PASS" for u in us)
+        bad = {(r["seed"], u["serial"]): true_out_of_spec(r["fixture_seed"], r["seed"], k, u["serial"], limits)
+               for r in plates for k, u in enumerate(r["units"])}
+        passed = [u["outcome"] == "PASS" for r in plates for u in r["units"]]
+        spec = [not bad[(r["seed"], u["serial"])] for r in plates for u in r["units"]]
         out["columns"][col] = {
-            "plates": len(plates), "units": len(us), "passed": passed,
-            "good_units_rejected": len(us) - passed,  # no defect is asked: every simulated unit is good
+            "plates": len(plates), "units": len(us), "passed": sum(passed),
+            "good_units_rejected": sum(g and not p for g, p in zip(spec, passed, strict=True)),
+            "out_of_spec_rejected": sum(not g and not p for g, p in zip(spec, passed, strict=True)),
+            "out_of_spec_passed": sum(not g and p for g, p in zip(spec, passed, strict=True)),
             "failures": [f"fixture {r['fixture_seed']} seed {r['seed']} {u['slot']}: {u['failure']}"
+                         + (f" (truly out of spec: {', '.join(bad[(r['seed'], u['serial'])])})"
+                            if bad[(r["seed"], u["serial"])] else "")
                          for r in plates for u in r["units"] if u["failure"]],
             "case_level_roll_pitch_deg": _stats(errs)}
     if chars:
@@ -247,12 +277,13 @@ def _stats(v: list[float]) -> dict | None:
 
 def table(summary: dict) -> str:
     """The docs' markdown table."""
-    lines = ["| column | units | passed | good units rejected | case-frame level roll/pitch median | p95 | max |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| column | units | passed | good units rejected | out-of-spec units rejected | "
+             "case-frame level roll/pitch median | p95 | max |", "|---|---|---|---|---|---|---|---|"]
     for col, c in summary["columns"].items():
-        s = c["case_level_roll_pitch_deg"] or {"median": float("nan"), "p95": float("nan"), "max": float("nan")}
-        lines.append(f"| {col} | {c['units']} | {c['passed']} | {c['good_units_rejected']} | {s['median']:.4f}° | "
-                     f"{s['p95']:.4f}° | {s['max']:.4f}° |")
+        s = c["case_level_roll_pitch_deg"]
+        errs = " | ".join(f"{s[k]:.4f}°" for k in ("median", "p95", "max")) if s else "— | — | —"  # none passed
+        lines.append(f"| {col} | {c['units']} | {c['passed']} | {c['good_units_rejected']} | "
+                     f"{c['out_of_spec_rejected']} | {errs} |")
     return "\n".join(lines)
 
 
