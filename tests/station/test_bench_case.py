@@ -1,6 +1,6 @@
 """The case-frame accuracy benchmark's code path (benchmarks/bench_case.py), tiny: one reference unit
-characterises a realistic fixture, one unit is calibrated with that model and without; a second call resumes
-from the results file and runs nothing again."""
+characterises a realistic fixture and one unit is calibrated with that model (the other columns differ only in
+the model given to the same function); a second call resumes from the results file and runs nothing again."""
 
 from __future__ import annotations
 
@@ -18,12 +18,12 @@ def test_bench_case_characterises_calibrates_and_resumes(tmp_path):
 
     def run():
         return asyncio.run(asyncio.wait_for(
-            case_accuracy(1, 1, 20.0, results, ("characterised", "fixture"), units=1,
+            case_accuracy(1, 1, 20.0, results, ("characterised",), units=1,
                           first_fixture_seed=FIXTURE_SEED, progress=said.append), 900))
 
     out = run()
     rows = [json.loads(line) for line in results.read_text().splitlines()]
-    assert [r["kind"] for r in rows] == ["characterisation", "plate", "plate"]
+    assert [r["kind"] for r in rows] == ["characterisation", "plate"]
     assert rows[0]["model"]["slots"] == [0] and rows[0]["cpu_s"] > 0
     char = out["characterisation"]
     for group in ("level_y", "encoder_offsets", "nonorth", "slot_tilts"):
@@ -31,10 +31,9 @@ def test_bench_case_characterises_calibrates_and_resumes(tmp_path):
     model = out["columns"]["characterised"]
     assert (model["units"], model["passed"], model["good_units_rejected"]) == (1, 1, 0), model["failures"]
     assert model["case_level_roll_pitch_deg"]["max"] < 0.03, model
-    assert out["columns"]["fixture"]["units"] == 1
     assert "| characterised | 1 | 1 | 0 | 0 |" in table(out)
 
     said.clear()
     again = run()
     assert said == [] and again["columns"] == out["columns"]  # everything came from the results file
-    assert len(results.read_text().splitlines()) == 3
+    assert len(results.read_text().splitlines()) == 2
