@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import resource
 import sys
 import tempfile
@@ -116,9 +117,8 @@ async def fixture_plate(tmp: Path, speed: float, seed: int, fixture_seed: int, f
     from station.fixture_use import from_sim_truth
     from station.runs import BayEndpoints, run_plate
 
-    text = STANDARD.read_text(encoding="utf-8")
     path = tmp / f"standard-{frame}.toml"
-    path.write_text(text + f'\n[calibration]\nframe = "{frame}"\n', encoding="utf-8")
+    path.write_text(with_frame(STANDARD.read_text(encoding="utf-8"), frame), encoding="utf-8")
     plan, _ = compile_recipe(path)
     settings = BaySettings(units=units, speed=speed, seed=seed, modbus_port=0, fixture_seed=fixture_seed)
     async with SimBay(settings) as bay:
@@ -130,6 +130,19 @@ async def fixture_plate(tmp: Path, speed: float, seed: int, fixture_seed: int, f
         result = await run_plate(plan, endpoints, StationInfo(operator="bench"), tmp, None, time_scale=speed,
                                  fixture=fixture if frame == "case" else None, clock=bay.clock)
         return result, bay
+
+
+def with_frame(text: str, frame: str) -> str:
+    """The recipe with `[calibration] frame = "<frame>"`, whether or not it has that table or key already."""
+    line = f'frame = "{frame}"'
+    m = re.search(r"^\[calibration\][^\n]*\n", text, re.M)
+    if m is None:
+        return text + f"\n[calibration]\n{line}\n"
+    end = re.search(r"^\[", text[m.end():], re.M)
+    body = text[m.end():m.end() + end.start()] if end else text[m.end():]
+    body = re.sub(r"^frame\s*=.*$", line, body, count=1, flags=re.M) if re.search(r"^frame\s*=", body, re.M) \
+        else line + "\n" + body
+    return text[:m.end()] + body + (text[m.end() + end.start():] if end else "")
 
 
 async def _plate_row(column: str, fseed: int, seed: int, speed: float, units: int, model: dict | None) -> dict:

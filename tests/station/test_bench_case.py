@@ -37,3 +37,16 @@ def test_bench_case_characterises_calibrates_and_resumes(tmp_path):
     again = run()
     assert said == [] and again["columns"] == out["columns"]  # everything came from the results file
     assert len(results.read_text().splitlines()) == 2
+
+
+def test_the_benchmark_sets_the_frame_whatever_the_recipe_says():
+    import tomllib
+
+    from benchmarks.bench_case import with_frame
+
+    base = '[limits]\n"x" = { high = 1.0, unit = "1" }\n'
+    for text in (base, base + '\n[calibration]\nframe = "case"\n', '[calibration]\nother = 1\n\n' + base):
+        for frame in ("case", "fixture"):
+            doc = tomllib.loads(with_frame(text, frame))
+            assert doc["calibration"]["frame"] == frame and doc["limits"]["x"]["high"] == 1.0, (text, frame)
+    assert tomllib.loads(with_frame('[calibration]\nother = 1\n', "case"))["calibration"]["other"] == 1
