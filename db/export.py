@@ -16,8 +16,19 @@ from db import chain
 from db.models import utcnow
 from db.queries import RunFilter, complete_record
 from db.schema import measurements, parameters, runs
+from station.recipes.words import explain
 
-CSV_RUN_COLUMNS = [*chain.RUN_FIELDS, *chain.RUN_OPTIONAL_FIELDS, "seq", "row_hash", "effective_outcome"]
+# failure_reason and failure_action: the failure code in plain words (station.recipes.words), numbers filled in
+CSV_RUN_COLUMNS = [*chain.RUN_FIELDS, *chain.RUN_OPTIONAL_FIELDS, "seq", "row_hash", "effective_outcome",
+                   "failure_reason", "failure_action"]
+
+
+def _with_words(rec: dict) -> dict:
+    """The record plus failure_reason/failure_action (None for a run without a failure code). Outside the
+    hashed fields: the words may be improved later without touching the chain."""
+    p = explain(rec.get("failure_code"), rec.get("measurements") or ())
+    rec["failure_reason"], rec["failure_action"] = (p.reason, p.action) if p else (None, None)
+    return rec
 
 
 def _rows(conn: Connection, f: RunFilter, page: int = 500):
@@ -47,7 +58,7 @@ def export_json(conn: Connection, f: RunFilter, out: TextIO, head: dict | None =
     n = 0
     for r in _rows(conn, f):
         out.write(",\n" if n else "\n")
-        out.write(json.dumps(complete_record(conn, r), sort_keys=True))
+        out.write(json.dumps(_with_words(complete_record(conn, r)), sort_keys=True))
         n += 1
     out.write("\n]}\n")
     return n
@@ -69,7 +80,7 @@ def export_csv(conn: Connection, f: RunFilter, out: TextIO) -> int:
     w.writeheader()
     n = 0
     for r in _rows(conn, f):
-        rec = complete_record(conn, r)
+        rec = _with_words(complete_record(conn, r))
         row = {k: rec.get(k) for k in CSV_RUN_COLUMNS if k in rec}
         row.update(seq=rec["chain"]["seq"], row_hash=rec["chain"]["row_hash"])
         row.update({f"m:{m['name']}": m["value"] for m in rec["measurements"]})

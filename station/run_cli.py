@@ -13,6 +13,7 @@ import uuid
 from station import __version__
 from station.engine.runner import StationInfo
 from station.progress import progress_observer
+from station.recipes.words import explain_dict
 from station.results import Outcome
 from station.runs import BayEndpoints, PlateResult, hurry, run_plate
 from station.service.journal import Journal, JournalBusy, recover
@@ -238,6 +239,7 @@ def summarize(result: PlateResult, wall_s: float) -> dict:
         units.append({
             "slot": s.slot + 1, "serial": s.serial or s.expected_serial, "port": s.port,
             "outcome": str(s.outcome), "failure_code": s.failure_code, "failure_message": s.failure_message,
+            **explain_dict(s.failure_code, s.measurements),
             "run_id": str(result.run_ids[s.slot]),
             "parameters": {f"{p.source}:{p.name}": {"value": p.value, "sigma": p.sigma, "unit": p.unit}
                            for p in s.parameters},
@@ -250,6 +252,7 @@ def summarize(result: PlateResult, wall_s: float) -> dict:
 
 def print_summary(summary: dict) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     con = Console()
@@ -258,7 +261,10 @@ def print_summary(summary: dict) -> None:
         t.add_column(col)
     for u in summary["units"]:
         style = "bold" if u["outcome"] == "PASS" else "bold reverse"
+        # plain words first (station.recipes.words), then the station's own code and message for a technician
+        said = f"{u['plain']} — {u['action']}" if u.get("plain") else ""
+        detail = f"{u['failure_code'] or ''} {u['failure_message'] or ''}".strip()
         t.add_row(str(u["slot"]), u["serial"] or "?", f"[{style}]{u['outcome']}[/]",
-                  f"{u['failure_code'] or ''} {u['failure_message'] or ''}".strip())
+                  escape(said) + (f"\n[dim]{escape(detail)}[/]" if detail else ""))
     con.print(t)
     con.print(f"recording: {summary['mcap']}")

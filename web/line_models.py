@@ -22,6 +22,8 @@ class Alarm(_Strict):
     message: str = Field(max_length=500)
     since: float  # UNIX seconds
     severity: Literal["warning", "fault"] = "fault"
+    plain: str | None = Field(None, max_length=300)  # station.recipes.words: the reason in plain words
+    action: str | None = Field(None, max_length=300)  # and what to do
 
 
 class SlotStatus(_Strict):
@@ -29,7 +31,9 @@ class SlotStatus(_Strict):
     serial: str | None = Field(None, max_length=64)
     outcome: SlotOutcome | None = None  # None while the unit is still being calibrated
     failure_code: str | None = Field(None, max_length=64)
-    reason: str | None = Field(None, max_length=500)  # plain words for the operator
+    reason: str | None = Field(None, max_length=500)  # the station's own message, with its details
+    plain: str | None = Field(None, max_length=300)  # station.recipes.words: the reason in plain words, numbers in
+    action: str | None = Field(None, max_length=300)  # and what to do about it
     run_id: str | None = Field(None, max_length=64)  # the record's id once stored
 
 

@@ -22,6 +22,7 @@ from station import __version__
 from station.devices.gimbal import GimbalDriver
 from station.devices.gimbal_profile import AxisStatus, GimbalError, latch_text
 from station.engine.runner import StationInfo
+from station.recipes.words import explain_dict
 from station.runs import BayEndpoints, run_plate
 from station.service.fixture_gate import CODES as FIXTURE_CODES
 from station.service.journal import Journal
@@ -306,7 +307,8 @@ class BayController:
         rep = result.report
         self.last = LastPlate(
             [{"slot": i + 1, "serial": s.serial or s.expected_serial, "outcome": str(s.outcome) if s.outcome else None,
-              "failure_code": s.failure_code, "reason": s.failure_message, "run_id": str(result.run_ids[s.slot])}
+              "failure_code": s.failure_code, "reason": s.failure_message, "run_id": str(result.run_ids[s.slot]),
+              **explain_dict(s.failure_code, s.measurements)}
              for i, s in enumerate(rep.slots)], rep.exit_status, rep.reason, time.time(),
             round(rep.sim_seconds, 2))
         if rep.exit_status == "error":
@@ -316,7 +318,8 @@ class BayController:
             self._fault("ESTOP", rep.reason)
 
     def _fault(self, code: str, message: str) -> None:
-        self.alarms.append({"code": code[:64], "message": message[:500], "since": time.time(), "severity": "fault"})
+        self.alarms.append({"code": code[:64], "message": message[:500], "since": time.time(), "severity": "fault",
+                            **explain_dict(code)})
         self._set_state("faulted")
 
     # ---- status ----------------------------------------------------------------------------------------
@@ -339,7 +342,8 @@ class BayController:
         if e is not None:
             slots = [{"slot": i + 1, "serial": s.serial or s.expected_serial,
                       "outcome": str(s.outcome) if s.outcome else None, "failure_code": s.failure_code,
-                      "reason": s.failure_message} for i, s in enumerate(e.slots)]
+                      "reason": s.failure_message, **explain_dict(s.failure_code, s.measurements)}
+                     for i, s in enumerate(e.slots)]
         elif self.last.slots and self.state in ("idle", "faulted"):
             slots = self.last.slots
         else:
