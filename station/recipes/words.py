@@ -151,7 +151,7 @@ def _get(m, key: str):
 def _numbers(w: Words, m) -> str:
     value, low, high, unit = (_get(m, k) for k in ("value", "low", "high", "unit"))
     k, unit = (100.0, " %") if w.percent else (1.0, _UNITS.get(unit or "", unit or ""))
-    unit = unit if unit.startswith((" ", "°")) or not unit else f" {unit}"
+    unit = unit if unit in ("", " %", "°", "°C") else f" {unit}"  # 0.2°, 61°C; 600 µg/√Hz, 0.5 °/s
 
     def q(x):
         return f"{_num(x * k)}{unit}" if x is not None else None

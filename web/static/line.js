@@ -3,11 +3,14 @@
 
 function slotCell(s) {
   const abnormal = s.outcome && s.outcome !== "PASS";
-  return el("div", { class: "slot" + (abnormal ? " abnormal" : ""), "data-slot": s.slot, title: s.reason || "" },
+  // plain words from the station's catalog (station/recipes/words.py); the code and message in the tooltip
+  const detail = [s.failure_code, s.reason].filter(Boolean).join(": ");
+  return el("div", { class: "slot" + (abnormal ? " abnormal" : ""), "data-slot": s.slot, title: detail },
     el("span", { class: "slot-no" }, s.slot),
     el("span", { class: "serial" }, s.serial || "(empty)"),
     outcomeBadge(s.outcome),
-    abnormal && s.failure_code ? el("span", { class: "code" }, s.failure_code) : null);
+    abnormal && (s.plain || s.failure_code) ? el("span", { class: "code plain" }, s.plain || s.failure_code) : null,
+    abnormal && s.action ? el("span", { class: "code action" }, `\u2192 ${s.action}`) : null);
 }
 
 function bayCard(st, b) {
@@ -35,7 +38,7 @@ function bayCard(st, b) {
     el("div", { class: "slots" }, (b.slots || []).map(slotCell)),
     (b.alarms && b.alarms.length) ? el("ul", { class: "alarms" }, b.alarms.map(a =>
       el("li", { class: `alarm alarm-${a.severity}` }, el("span", { class: "shape", "aria-hidden": "true" }, a.severity === "fault" ? "\u25C6" : "\u25B2"),
-        ` ${a.code}: ${a.message}`, el("span", { class: "since" }, ` since ${new Date(a.since * 1000).toLocaleTimeString()}`)))) : null);
+        a.plain ? ` ${a.plain} \u2014 ${a.action} (${a.code})` : ` ${a.code}: ${a.message}`, el("span", { class: "since" }, ` since ${new Date(a.since * 1000).toLocaleTimeString()}`)))) : null);
 }
 
 function stationPanel(st) {

@@ -5,34 +5,10 @@ const KEY = "nt.operator.bay";  // the station/bay this screen drives, remembere
 let VIEW = null, PATTERN = null, CHOSEN = null, LAST_STATE = null, PENDING = null, PENDING_RESET = null;
 let lastTyped = 0;  // when a printable key last reached the Start button (a scanner typing into it)
 
-// Failure codes in plain words; anything else falls back to the station's own message.
-const PLAIN = [
-  [/^ESTOP$/, "The emergency stop was pressed: the run stopped."],
-  [/^ABORTED$/, "The run was aborted."],
-  [/^STOPPED$/, "The run was stopped before it was complete."],
-  [/^CANCELLED$/, "The run was cancelled."],
-  [/^LINK_LOST$/, "The unit stopped talking to the station: check its cable and that it sits firmly in the slot."],
-  [/^NO_RESPONSE$/, "The unit did not answer: check that it sits firmly in the slot and its cable is plugged in."],
-  [/^LINK_ERRORS$/, "The connection to the unit is unreliable: check the cable and the connector."],
-  [/^UNIT_ERROR$/, "The unit reported an error."],
-  [/^SERIAL_MISMATCH$/, "The unit in this slot is not the one scanned: check the slot and scan again."],
-  [/^FACE_MISMATCH$/, "The unit saw the wrong side up: it may be mounted the wrong way round in the slot."],
-  [/^STREAM_STALLED$/, "The unit stopped sending measurements."],
-  [/^STEP_CRASH$/, "The station had an internal error: call a technician."],
-  [/^GIMBAL_MOVE_TIMEOUT$/, "The turntable did not reach its position in time: call a technician."],
-  [/^GIMBAL_LINK$/, "The station lost contact with the turntable: call a technician."],
-  [/^GIMBAL_LATCHED$/, "The turntable's emergency stop or alarm is still latched: a technician must check the fixture and reset the bay."],
-  [/^GIMBAL_/, "The turntable reported a fault: call a technician."],
-  [/^CAL_/, "The unit refused to store its calibration."],
-  [/^readback/, "The calibration read back from the unit is not the one written to it."],
-  [/^accel/, "The accelerometer is out of tolerance."],
-  [/^gyro/, "The gyroscope is out of tolerance."],
-  [/^verify/, "The check after calibration found the unit's attitude out of tolerance."],
-  [/^temp/, "The temperature sensor is out of tolerance."],
-];
+// The reason in plain words and what to do come with the station's report (station/recipes/words.py, one
+// catalog for the screens, the CLI and the exports); the station's own message stays beside them as detail.
 function plainReason(s) {
-  for (const [re, text] of PLAIN) if (s.failure_code && re.test(s.failure_code)) return text;
-  return s.reason || s.failure_code || "No reason given.";
+  return s.plain || s.reason || s.failure_code || "No reason given.";
 }
 
 function currentBay() {
@@ -193,7 +169,8 @@ function renderResults(bay) {
     box.className = `result big result-${s.outcome}` + (bad ? " abnormal" : "");
     box.replaceChildren(...[outcomeBadge(s.outcome), el("span", { class: "res-serial" }, s.serial || ""),
       bad ? el("span", { class: "reason" }, plainReason(s)) : null,
-      bad && s.reason && plainReason(s) !== s.reason ? el("span", { class: "detail" }, s.reason) : null].filter(Boolean));
+      bad && s.action ? el("span", { class: "action" }, `\u2192 ${s.action}`) : null,
+      bad && s.reason && plainReason(s) !== s.reason ? el("span", { class: "detail" }, `${s.failure_code}: ${s.reason}`) : null].filter(Boolean));
   });
 }
 
@@ -239,7 +216,9 @@ function render(view) {
   document.getElementById("times").textContent = inRun && bay.elapsed_s !== null && bay.elapsed_s !== undefined
     ? `Elapsed ${fmtDuration(bay.elapsed_s)} / expected ${fmtDuration(bay.expected_s)}` : "";
   document.getElementById("alarms").replaceChildren(...(bay.alarms || []).map(a =>
-    el("li", { class: `alarm alarm-${a.severity}` }, el("span", { class: "shape", "aria-hidden": "true" }, "\u25C6"), ` ${a.code}: ${a.message}`)));
+    el("li", { class: `alarm alarm-${a.severity}` }, el("span", { class: "shape", "aria-hidden": "true" }, "\u25C6"),
+      a.plain ? ` ${a.plain} \u2014 ${a.action}` : ` ${a.code}: ${a.message}`,
+      a.plain ? el("span", { class: "detail" }, ` (${a.code}: ${a.message})`) : null)));
   renderResults(bay);
 
   if (PENDING) {  // what became of our start
