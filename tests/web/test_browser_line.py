@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import struct
 import time
 from pathlib import Path
 
+import httpx
 import pytest
 
+from station.recipes.words import explain, explain_dict
 from tests.web.browser import SCREENSHOTS, screenshots_wanted
 from tests.web.live import live_dashboard, password_of
 from tests.web.test_line_api import ScriptedStation, station_token
@@ -158,16 +161,18 @@ def test_operator_start_reaches_the_station_and_shows_pass_fail(browser, line, t
     page.wait_for_timeout(400)
     assert [c["type"] for c in st.received] == ["start"]
 
+    scale = {"name": "gyro.scale.x", "value": 1.021, "unit": "1", "low": 0.99, "high": 1.01}
     st.set_bay("A", state="idle", step=None, progress=1.0, elapsed_s=118.0, slots=[
         {"slot": 1, "serial": "NTARS-000301", "outcome": "PASS"},
         {"slot": 2, "serial": "NTARS-000302", "outcome": "FAIL", "failure_code": "gyro.scale.x",
-         "reason": "gyro.scale.x = 1.021 is outside [0.99, 1.01]"},
+         "reason": "gyro.scale.x = 1.021 is outside [0.99, 1.01]", **explain_dict("gyro.scale.x", [scale])},
         {"slot": 3, "serial": "NTARS-000303", "outcome": "ERROR", "failure_code": "LINK_LOST",
-         "reason": "slot 3: the unit's link dropped"}])
+         "reason": "slot 3: the unit's link dropped", **explain_dict("LINK_LOST")}])
     page.locator("#result-3 [data-outcome=ERROR]").wait_for(timeout=2000)
     assert page.locator("#result-1 .outcome").inner_text().strip().endswith("PASS")
     r2 = page.locator("#result-2").inner_text()
-    assert "FAIL" in r2 and "The gyroscope is out of tolerance." in r2 and "gyro.scale.x = 1.021" in r2
+    assert "FAIL" in r2 and "Gyroscope scale out of range: 1.02, allowed 0.99 to 1.01" in r2
+    assert "gyro.scale.x = 1.021" in r2  # the station's own message stays, as detail
     assert "The unit stopped talking to the station" in page.locator("#result-3").inner_text()
     assert page.locator("#serial-1").input_value() == ""  # the next plate is scanned into empty slots
     assert "olga" in page.locator("#operator-name").inner_text()
@@ -196,3 +201,81 @@ def test_operator_abort_after_confirmation(browser, line):
     page.locator("#serial-8").wait_for()
     assert page.locator("#bay").input_value() == "B"
     assert page.errors == []
+
+
+def test_a_fail_slot_reads_in_plain_words_with_what_to_do(browser, line):
+    """The words the station reports with a slot (station/recipes/words.py, as station/service/bay.py adds them)
+    are what the operator reads first, numbers filled in; the code and the station's message stay as detail.
+    The line page's tile and an alarm say the same."""
+    base, _app, st = line
+    noise = {"name": "noise.accel", "value": 3025.18, "unit": "ug/sqrtHz", "low": None, "high": 600.0}
+    message = "noise.accel = 3025.18 ug/sqrtHz is outside [—, 600]"
+    st.set_bay("A", state="idle", slots=[
+        {"slot": 1, "serial": "NTARS-000501", "outcome": "PASS"},
+        {"slot": 2, "serial": "NTARS-000502", "outcome": "FAIL", "failure_code": "noise.accel", "reason": message,
+         **explain_dict("noise.accel", [noise])}])
+    st.set_bay("B", state="faulted", alarms=[{"code": "GIMBAL_LATCHED", "message": "outer axis: e-stop latched",
+                                              "since": time.time(), **explain_dict("GIMBAL_LATCHED")}])
+    want = explain("noise.accel", [noise])
+    page = page_for(browser, base, "olga")
+    page.goto("/operator")
+    page.locator("#serial-8").wait_for()
+    page.select_option("#bay", "A")
+    box = page.locator("#result-2")
+    box.locator("[data-outcome=FAIL]").wait_for(timeout=3000)
+    assert box.locator(".reason").inner_text() == "Accelerometer too noisy: 3025 µg/√Hz, limit 600 µg/√Hz"
+    assert box.locator(".reason").inner_text() == want.reason
+    assert box.locator(".action").inner_text() == "→ check the unit's mounting; retest once, then scrap"
+    assert box.locator(".detail").inner_text() == f"noise.accel: {message}"
+    assert page.locator("#result-1 .reason").count() == 0 and page.locator("#result-1 .action").count() == 0
+    page.select_option("#bay", "B")
+    alarm = page.locator("#alarms li").first
+    alarm.wait_for(timeout=3000)
+    assert explain("GIMBAL_LATCHED").line() in alarm.inner_text() and "GIMBAL_LATCHED" in alarm.inner_text()
+
+    line_page = page_for(browser, base, "quinn", width=1920, height=1080)
+    line_page.goto("/")
+    tile = line_page.locator('#bay-st1-A [data-slot="2"]')
+    tile.locator(".plain").wait_for(timeout=3000)
+    assert tile.locator(".plain").inner_text() == want.reason
+    assert tile.locator(".action").inner_text() == f"→ {want.action}"
+    assert tile.get_attribute("title") == f"noise.accel: {message}"
+    assert page.errors == [] and line_page.errors == []
+
+
+def test_favicon_is_served_and_no_page_404s(browser, line):
+    """/favicon.ico, asked for by browsers on every page (logged in or not), is a real icon; no page's load
+    has a 404 in it."""
+    base, _app, _st = line
+    r = httpx.get(f"{base}/favicon.ico")
+    assert r.status_code == 200 and r.headers["content-type"] == "image/x-icon"
+    sizes = ico_sizes(r.content)
+    assert {16, 32} <= sizes, sizes
+    missing: list[str] = []
+    ctx = browser.new_context(base_url=base)
+    anon = ctx.new_page()
+    anon.on("response", lambda resp: missing.append(resp.url) if resp.status == 404 else None)
+    anon.goto("/login")
+    assert anon.evaluate("fetch('/favicon.ico').then(r => [r.status, r.headers.get('content-type')])") == [
+        200, "image/x-icon"]
+    page = page_for(browser, base, "ada")
+    page.on("response", lambda resp: missing.append(resp.url) if resp.status == 404 else None)
+    for path in ("/", "/operator", "/records", "/quality", "/admin"):
+        page.goto(path)
+        page.wait_for_load_state("networkidle")
+        assert page.evaluate("fetch('/favicon.ico').then(r => r.status)") == 200
+    assert missing == []
+
+
+def ico_sizes(data: bytes) -> set[int]:
+    """The image sizes in an ICO file, each entry checked to hold a PNG of the size it declares."""
+    reserved, kind, count = struct.unpack_from("<HHH", data, 0)
+    assert (reserved, kind) == (0, 1) and count >= 1
+    sizes = set()
+    for i in range(count):
+        w, h, _c, _r, _planes, _bpp, size, offset = struct.unpack_from("<BBBBHHII", data, 6 + 16 * i)
+        img = data[offset : offset + size]
+        assert len(img) == size and img[:8] == b"\x89PNG\r\n\x1a\n"
+        assert struct.unpack(">II", img[16:24]) == (w or 256, h or 256)
+        sizes.add(w)
+    return sizes
