@@ -263,7 +263,8 @@ def print_summary(summary: dict) -> None:
         style = "bold" if u["outcome"] == "PASS" else "bold reverse"
         # plain words first (station.recipes.words), then the station's own code and message for a technician
         said = f"{u['plain']} — {u['action']}" if u.get("plain") else ""
-        detail = f"{u['failure_code'] or ''} {u['failure_message'] or ''}".strip()
+        code, msg = u["failure_code"] or "", u["failure_message"] or ""
+        detail = msg if msg.startswith(code) else f"{code}: {msg}" if msg else code
         t.add_row(str(u["slot"]), u["serial"] or "?", f"[{style}]{u['outcome']}[/]",
                   escape(said) + (f"\n[dim]{escape(detail)}[/]" if detail else ""))
     con.print(t)

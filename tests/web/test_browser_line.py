@@ -226,7 +226,7 @@ def test_a_fail_slot_reads_in_plain_words_with_what_to_do(browser, line):
     assert box.locator(".reason").inner_text() == "Accelerometer too noisy: 3025 µg/√Hz, limit 600 µg/√Hz"
     assert box.locator(".reason").inner_text() == want.reason
     assert box.locator(".action").inner_text() == "→ check the unit's mounting; retest once, then scrap"
-    assert box.locator(".detail").inner_text() == f"noise.accel: {message}"
+    assert box.locator(".detail").inner_text() == message  # names its code already: not said twice
     assert page.locator("#result-1 .reason").count() == 0 and page.locator("#result-1 .action").count() == 0
     page.select_option("#bay", "B")
     alarm = page.locator("#alarms li").first
@@ -239,7 +239,7 @@ def test_a_fail_slot_reads_in_plain_words_with_what_to_do(browser, line):
     tile.locator(".plain").wait_for(timeout=3000)
     assert tile.locator(".plain").inner_text() == want.reason
     assert tile.locator(".action").inner_text() == f"→ {want.action}"
-    assert tile.get_attribute("title") == f"noise.accel: {message}"
+    assert tile.get_attribute("title") == message
     assert page.errors == [] and line_page.errors == []
 
 

@@ -71,6 +71,12 @@ function stateBadge(state) {
   return el("span", { class: `state state-${state}`, "data-state": state }, el("span", { class: "shape", "aria-hidden": "true" }, shape), " ", word);
 }
 
+// A failure's code and the station's own message, for a technician: the code once ("noise.accel = ..." names it).
+function failureDetail(s) {
+  if (!s.reason) return s.failure_code || "";
+  return s.failure_code && !s.reason.startsWith(s.failure_code) ? `${s.failure_code}: ${s.reason}` : s.reason;
+}
+
 // Slot outcomes: PASS plain; the others in the alarm colour with a symbol and the word.
 const OUTCOME_SYMBOL = { PASS: "\u2714", FAIL: "\u2716", ERROR: "\u26A0", ABORTED: "\u25A0", INTERRUPTED: "\u25A0" };
 function outcomeBadge(outcome) {

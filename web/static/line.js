@@ -4,8 +4,7 @@
 function slotCell(s) {
   const abnormal = s.outcome && s.outcome !== "PASS";
   // plain words from the station's catalog (station/recipes/words.py); the code and message in the tooltip
-  const detail = [s.failure_code, s.reason].filter(Boolean).join(": ");
-  return el("div", { class: "slot" + (abnormal ? " abnormal" : ""), "data-slot": s.slot, title: detail },
+  return el("div", { class: "slot" + (abnormal ? " abnormal" : ""), "data-slot": s.slot, title: failureDetail(s) },
     el("span", { class: "slot-no" }, s.slot),
     el("span", { class: "serial" }, s.serial || "(empty)"),
     outcomeBadge(s.outcome),

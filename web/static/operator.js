@@ -170,7 +170,7 @@ function renderResults(bay) {
     box.replaceChildren(...[outcomeBadge(s.outcome), el("span", { class: "res-serial" }, s.serial || ""),
       bad ? el("span", { class: "reason" }, plainReason(s)) : null,
       bad && s.action ? el("span", { class: "action" }, `\u2192 ${s.action}`) : null,
-      bad && s.reason && plainReason(s) !== s.reason ? el("span", { class: "detail" }, `${s.failure_code}: ${s.reason}`) : null].filter(Boolean));
+      bad && s.reason && plainReason(s) !== s.reason ? el("span", { class: "detail" }, failureDetail(s)) : null].filter(Boolean));
   });
 }
 
