@@ -2,7 +2,7 @@
 measurements.REQUIRED_MEASUREMENTS and every failure code, each a short reason (with the measured numbers
 filled in) and what to do. The one catalog the operator screen, the line screen, the CLI and the exports use.
 
-Imports nothing of ours, so the records store and the dashboard can use it without the engine.
+Imports nothing of ours (the records store's exports use it too).
 tests/recipes/test_words.py scans the source for every code the station emits and fails on one without words."""
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def words_for(code: str) -> Words | None:
     return CODE_WORDS.get(key) or MEASUREMENT_WORDS[key]
 
 
-def _num(v: float) -> str:
+def fmt_number(v: float) -> str:
     """Three significant digits, never an exponent: 3025.18 → 3025, 0.01234 → 0.0123."""
     if v == 0 or not math.isfinite(v):
         return f"{v:g}"
@@ -154,7 +154,7 @@ def _numbers(w: Words, m) -> str:
     unit = unit if unit in ("", " %", "°", "°C") else f" {unit}"  # 0.2°, 61°C; 600 µg/√Hz, 0.5 °/s
 
     def q(x):
-        return f"{_num(x * k)}{unit}" if x is not None else None
+        return f"{fmt_number(x * k)}{unit}" if x is not None else None
 
     if low is not None and high is not None and low == high:
         return ""  # a yes/no check (readback.match): the reason says it all

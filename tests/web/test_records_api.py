@@ -13,6 +13,7 @@ import httpx
 import pytest
 
 from db.queries import load_record
+from station.recipes.words import explain, fmt_number
 from tests.web import records_data as rd
 from tests.web.conftest import session
 from tests.web.records_data import BAD_CODE, BAD_UNIT, FAIL_CODE, FAILING, SERIALS
@@ -304,6 +305,11 @@ def test_export_csv_parses(olga):
     assert len(rows) == 6 and {r["serial"] for r in rows} == set(SERIALS)
     fail = next(r for r in rows if r["outcome"] == "FAIL" and r["serial"] == FAILING)
     assert abs(float(fail[f"m:{FAIL_CODE}"])) > 15
+    # the failure in plain words with its numbers (station/recipes/words.py), and what to do
+    value = fmt_number(float(fail[f"m:{FAIL_CODE}"]))
+    assert fail["failure_reason"].startswith(f"Gyroscope offset too large: {value} °/s, limit ±"), fail
+    assert fail["failure_action"] == explain(FAIL_CODE).action
+    assert all(r["failure_reason"] == r["failure_action"] == "" for r in rows if r["outcome"] == "PASS")
     assert "p:host:gyro.bias.x" in rows[0]
     one = list(csv.DictReader(io.StringIO(olga.get("/api/v1/export.csv", params={"serial": FAILING}).text)))
     assert [r["attempt"] for r in one] == ["1", "2"]
@@ -316,5 +322,11 @@ def test_export_json_parses_with_complete_records(quinn):
     assert len(data["runs"]) == 3 and all(x["outcome"] == "PASS" for x in data["runs"])
     assert data["filters"] == {"outcome": "PASS"} and data["chain_head"]["seq"] >= 6
     assert all(x["measurements"] and x["parameters"] for x in data["runs"])
+    assert all(x["failure_reason"] is None and x["failure_action"] is None for x in data["runs"])
+    with quinn.stream("GET", "/api/v1/export.json", params={"outcome": "FAIL"}) as r:
+        failed = json.loads(b"".join(r.iter_bytes()))["runs"]
+    assert failed and all(x["failure_reason"] == explain(x["failure_code"], x["measurements"]).reason
+                          and x["failure_action"] for x in failed)
+    assert any(":" in x["failure_reason"] for x in failed)  # numbers filled in from the record's measurements
     assert quinn.get("/api/v1/export.json", params={"since": "2000-01-01T00:00:00"}).json()["runs"]
     assert quinn.get("/api/v1/export.json", params={"serial": "../x"}).status_code == 422
