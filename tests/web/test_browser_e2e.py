@@ -296,8 +296,10 @@ def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots)
         box = page.locator(f"#result-{i}")
         assert "big" in box.get_attribute("class") and SERIALS[i - 1] in box.inner_text()
         if o == "FAIL":
+            # the station's plain words (station/recipes/words.py), not its raw "x = v is outside [lo, hi]"
             reason = box.locator(".reason").inner_text()
-            assert "out of tolerance" in reason or "check" in reason, reason
+            assert reason and " is outside [" not in reason, reason
+            assert box.locator(".action").inner_text().startswith("\u2192 "), box.inner_text()
         else:
             assert box.locator(".reason").count() == 0
     # the dashboard's verdicts are the store's
