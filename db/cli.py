@@ -22,6 +22,7 @@ from db.forward import forward_status
 from db.queries import RunFilter, runs_by_serial
 from db.store import RecordStore
 from db.verify import parse_head
+from station.recipes.words import explain
 
 
 def _when(text: str) -> datetime:
@@ -126,6 +127,8 @@ def _show(store: RecordStore, args) -> int:
             f"{r['outcome']}{eff}"
             + (f" [{r['failure_code']}] {r['failure_message'] or ''}" if r["failure_code"] else "")
         )
+        if (said := explain(r["failure_code"], r["measurements"])) is not None:
+            print(f"      {said.line()}")
         for m in r["measurements"]:
             if m["outcome"] == "FAIL":
                 print(f"      FAIL {m['name']} = {m['value']} {m['unit']} (limits {m['low']} .. {m['high']})")

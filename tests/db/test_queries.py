@@ -13,6 +13,7 @@ import pytest
 from db.cli import main as cli_main
 from db.export import export_csv, export_json
 from db.queries import RunFilter, failure_pareto, find_runs, measurement_stats, parameter_stats, yields
+from station.recipes.words import explain
 from tests.db.helpers import T0, make_record
 
 
@@ -127,6 +128,7 @@ def test_cli_show_and_export(day, tmp_path, capsys):
     assert cli_main(["records", "--db", url, "show", "NTA000010"]) == 0
     shown = capsys.readouterr().out
     assert "NTA000010: PASS" in shown and "FAIL -> PASS" in shown and "override by qe1" in shown
+    assert explain("GYRO_NOISE").line() in shown  # the catalog's words (an unknown code says so)
     target = tmp_path / "out.json"
     assert (
         cli_main(
