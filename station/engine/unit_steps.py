@@ -195,6 +195,8 @@ class UnitSteps:
             name = CalResult(ev.result).name if ev.result in CalResult._value2member_map_ else str(ev.result)
             where = f"{step.phase} {step.face or ''}".strip()
             if ev.result == CalResult.MOVED and (noisy := await self._noise_behind_moved(slot)) is not None:
+                slot.measurements.append(noisy)  # the record and the plain words carry its numbers
+                self._emit(slot, "measurements", [noisy.to_dict()])
                 slot.fail(Outcome.FAIL, noisy.name, f"{where}: the unit rejected the capture as moved twice, "
                           f"and its samples are too noisy: {noisy.name} = {_fmt(noisy.value)} {noisy.unit} is "
                           f"outside [{_fmt(noisy.low)}, {_fmt(noisy.high)}]")
