@@ -78,13 +78,35 @@ class BatchQueue:
                 assigned_at=_now(), tries=batch_items.c.tries + 1, message=None))
         return [r.serial for r in rows]
 
-    def acknowledge(self, command_id: str, ok: bool, message: str = "") -> None:
+    def acknowledge(self, command_id: str, ok: bool, message: str = "", station: str | None = None) -> str:
+        """What the station said of a start: "applied", "unknown" (no plate of the queue under that command) or
+        "foreign" (the plate was given to another station than `station`; nothing changes)."""
         with self.store.write_engine.begin() as conn:
+            owner = conn.execute(sa.select(batch_items.c.station).where(
+                batch_items.c.command_id == command_id, batch_items.c.state == "assigned").limit(1)).first()
+            if owner is None:
+                return "unknown"
+            if station is not None and owner.station != station:
+                return "foreign"
             if ok:
                 conn.execute(batch_items.update().where(batch_items.c.command_id == command_id,
                                                         batch_items.c.state == "assigned").values(acked=True))
-                return
-            self._release(conn, batch_items.c.command_id == command_id, f"the bay refused the plate: {message}")
+            else:
+                self._release(conn, batch_items.c.command_id == command_id, f"the bay refused the plate: {message}")
+            return "applied"
+
+    def assignment(self, command_id: str, serial: str) -> dict | None:
+        """The queue's unit `serial` given out under `command_id` (any state), or None."""
+        with self.store.engine.connect() as conn:
+            row = conn.execute(sa.select(batch_items.c.state, batch_items.c.station, batch_items.c.bay).where(
+                batch_items.c.command_id == command_id, batch_items.c.serial == serial)).mappings().first()
+        return dict(row) if row else None
+
+    def release(self, command_id: str, serial: str, why: str) -> int:
+        """Put one assigned unit back in the queue (or give up on it after MAX_TRIES)."""
+        with self.store.write_engine.begin() as conn:
+            return self._release(conn, sa.and_(batch_items.c.command_id == command_id,
+                                               batch_items.c.serial == serial), why)
 
     def finish(self, command_id: str | None, serial: str, outcome: str, run_id: str | None) -> None:
         cond = [batch_items.c.serial == serial, batch_items.c.state == "assigned"]

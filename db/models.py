@@ -17,11 +17,13 @@ RunOutcome = Literal["PASS", "FAIL", "ERROR", "ABORTED", "INTERRUPTED"]
 MeasurementOutcome = Literal["PASS", "FAIL", "SKIP"]
 ParameterSource = Literal["unit", "host"]
 DispositionKind = Literal["override", "retest", "scrap", "correction"]
-Role = Literal["operator", "technician", "quality", "admin"]
+Role = Literal["operator", "technician", "quality", "admin", "station"]
 
 RUN_OUTCOMES: tuple[str, ...] = ("PASS", "FAIL", "ERROR", "ABORTED", "INTERRUPTED")
 DISPOSITION_KINDS: tuple[str, ...] = ("override", "retest", "scrap", "correction")
-ROLES: tuple[str, ...] = ("operator", "technician", "quality", "admin")
+# "station" is a station service's account, bound to one station name (users.station); no person has it
+ROLES: tuple[str, ...] = ("operator", "technician", "quality", "admin", "station")
+PERSON_ROLES: tuple[str, ...] = ("operator", "technician", "quality", "admin")
 
 
 def _finite(value: float | None, field: str) -> float | None:

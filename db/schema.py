@@ -201,6 +201,9 @@ users = sa.Table(
     sa.Column("password_hash", sa.Text, nullable=False),  # argon2 hash computed by the web layer
     sa.Column("created_at", UTCDateTime, nullable=False),
     sa.Column("disabled_at", UTCDateTime),
+    # a station account's one station (0005): its token may report only as that station
+    sa.Column("station", sa.String(64)),
+    sa.CheckConstraint("(role = 'station') = (station IS NOT NULL)", name="ck_users_station_binding"),
 )
 
 api_tokens = sa.Table(

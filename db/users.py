@@ -4,6 +4,7 @@ are stored only as SHA-256 digests. Every change is an audit event (never with a
 from __future__ import annotations
 
 import hashlib
+import re
 import secrets
 from datetime import datetime
 from typing import Any
@@ -14,7 +15,9 @@ from db import append
 from db.models import ROLES
 from db.schema import api_tokens, users
 
-_USER_VIEW = ("username", "role", "created_at", "disabled_at")
+_USER_VIEW = ("username", "role", "created_at", "disabled_at", "station")
+# a station's name as the line's reports carry it (web/line_models.Name)
+STATION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
 TOKEN_ID_LEN = 16  # hex digits of the token's SHA-256 that name it in lists and URLs
 
 
@@ -34,9 +37,15 @@ def _jsonable(d: dict) -> dict:
 class UsersMixin:
     """Mixed into RecordStore (needs engine, write_engine, clock)."""
 
-    def create_user(self, username: str, role: str, password_hash: str, actor: str = "system") -> dict:
+    def create_user(self, username: str, role: str, password_hash: str, actor: str = "system",
+                    station: str | None = None) -> dict:
+        """`station` binds a station account (role "station", and only it) to the one station it may report as."""
         if role not in ROLES:
             raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        if (role == "station") != (station is not None):
+            raise ValueError("a station account (role station) needs its station name, and only it has one")
+        if station is not None and not STATION_NAME.match(station):
+            raise ValueError(f"bad station name {station!r}: letters, digits, '_', '.', '-', at most 64")
         if not password_hash:
             raise ValueError("password_hash is required (hash it with argon2 before calling)")
         now = self.clock()
@@ -45,10 +54,10 @@ class UsersMixin:
                 raise ValueError(f"user {username!r} already exists")
             conn.execute(
                 users.insert().values(
-                    username=username, role=role, password_hash=password_hash, created_at=now
+                    username=username, role=role, password_hash=password_hash, created_at=now, station=station
                 )
             )
-            after = {"username": username, "role": role}
+            after = {"username": username, "role": role, **({"station": station} if station else {})}
             append.append_audit(conn, now, actor, "user.create", "users", username, None, after)
         return self.get_user(username)
 
@@ -76,6 +85,10 @@ class UsersMixin:
     def set_user_role(self, username: str, role: str, actor: str) -> dict:
         if role not in ROLES:
             raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        user = self.get_user(username)
+        if user is not None and "station" in (role, user["role"]) and role != user["role"]:
+            # a person never becomes a station, nor a station's token a person's: create a new account
+            raise ValueError("the station role is neither given nor taken away: create or disable the account")
         return self._change_user(username, actor, "user.role", {"role": role}, {"role": role})
 
     def set_password_hash(self, username: str, password_hash: str, actor: str) -> dict:

@@ -1,6 +1,7 @@
 #!/bin/sh
 # One-shot line setup (docker-compose.yml's `init`, or by hand on a systemd line): the first admin, one
-# technician account per station, and each station's API token in $NTARS_TOKEN_DIR/<station>.
+# station account per station (role station, bound to that station's name: its token reports only as it), and
+# each station's API token in $NTARS_TOKEN_DIR/<station>.
 # Idempotent: an existing admin, account or token file is left alone, so `docker compose up` may rerun it.
 # Environment: NTARS_DB (the central PostgreSQL URL; the password in PGPASSWORD), NTARS_ADMIN_USER,
 # NTARS_ADMIN_PASSWORD, NTARS_STATIONS (names, space separated), NTARS_TOKEN_DIR.
@@ -24,8 +25,8 @@ fi
 
 for name in $NTARS_STATIONS; do
     if ! has_user "$name"; then
-        # a station logs in only with its token; the generated password is thrown away
-        station users --db "$NTARS_DB" add "$name" --role technician --generate-password > /dev/null
+        # a station account has no password: it reports with its token, only as station $name
+        station users --db "$NTARS_DB" add "$name" --role station --station "$name" > /dev/null
         echo "init: created the station account $name"
     fi
     file="$NTARS_TOKEN_DIR/$name"

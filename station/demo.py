@@ -57,7 +57,8 @@ def demo_users(store, passwords) -> dict[str, str]:
 
 def station_token(store) -> str:
     if store.get_user("demo-station") is None:
-        store.create_user("demo-station", "technician", "!", actor="demo")  # "!" is no argon2 hash: no login
+        # a station account bound to the demo's station; "!" is no argon2 hash: no password login
+        store.create_user("demo-station", "station", "!", actor="demo", station="demo-station")
     return store.create_api_token("demo-station", "demo station service", actor="demo")
 
 

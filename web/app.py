@@ -31,10 +31,12 @@ def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = No
     app.state.hub = hub or LineHub(offline_after_s=cfg.offline_after_s)
     from db.batches import BatchQueue
     from web.batches import BatchDispatcher
+    from web.refusals import Refusals
 
+    app.state.refusals = Refusals(store)
     app.state.batches = BatchQueue(store)
     if hasattr(app.state.hub, "dispatchers"):
-        app.state.hub.dispatchers.append(BatchDispatcher(app.state.batches))
+        app.state.hub.dispatchers.append(BatchDispatcher(app.state.batches, refusals=app.state.refusals))
     app.state.sessions = Sessions(cfg.session_ttl_s)
     app.state.passwords = passwords or Passwords()
     from web.routes import include_all

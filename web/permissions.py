@@ -17,16 +17,18 @@ PERMISSIONS: dict[str, str] = {
     "disposition.add": "append a disposition (override, retest, scrap, correction) with a justification",
     "audit.read": "read the audit trail and verify the hash chain",
     "users.manage": "create users, change roles, disable users, issue and revoke API tokens",
-    "station.report": "a station service: report status and receive commands and work",
+    "station.report": "a station service: report its own station's status, receive its commands and work",
 }
 
 _OPERATOR = {"line.read", "run.start", "run.control", "records.read", "batch.read"}
 ROLE_PERMISSIONS: dict[str, frozenset[str]] = {
     "operator": frozenset(_OPERATOR),
-    "technician": frozenset(_OPERATOR | {"run.pause", "batch.submit", "analytics.read", "station.report"}),
+    "technician": frozenset(_OPERATOR | {"run.pause", "batch.submit", "analytics.read"}),
     "quality": frozenset({"line.read", "batch.read", "records.read", "analytics.read", "audit.read",
                           "disposition.add"}),
-    "admin": frozenset(PERMISSIONS),
+    # people never report as a station: only a station account, and only as the station it is bound to
+    "admin": frozenset(PERMISSIONS) - {"station.report"},
+    "station": frozenset({"station.report"}),
 }
 
 

@@ -48,6 +48,7 @@ class Principal:
     username: str
     role: str
     via: str  # "session" or "token"
+    station: str | None = None  # a station account's one station (its token reports only as it)
 
 
 @dataclass
@@ -178,7 +179,7 @@ def authenticate(request: Request) -> Principal | None:
         if user is None:
             raise HTTPException(401, "the API token is unknown, revoked or expired",
                                 headers={"WWW-Authenticate": "Bearer"})
-        return Principal(user["username"], user["role"], "token")
+        return Principal(user["username"], user["role"], "token", user.get("station"))
     token = request.cookies.get(SESSION_COOKIE)
     s = app.sessions.get(token)
     if s is None:

@@ -65,6 +65,8 @@ def add_users_parser(subparsers) -> argparse.ArgumentParser:
     a = sub.add_parser("add", parents=[db_after], help="create a user with a role")
     a.add_argument("username", type=_username)
     a.add_argument("--role", required=True, choices=ROLES)
+    a.add_argument("--station", default=None, metavar="NAME",
+                   help="role station only: the one station the account reports as (it gets no password)")
     password_options(a, generate=True)
     a.set_defaults(func=cmd_add)
 
@@ -121,18 +123,28 @@ def _read_password(args, username: str) -> str | None:
 
 
 def _create(args, role: str) -> int:
-    password = _read_password(args, args.username)
-    if password is None:
-        return 1
+    station = getattr(args, "station", None)
+    if (role == "station") != (station is not None):
+        return _fail("--role station needs --station NAME, and only it takes one")
+    if role == "station":
+        password_hash = "!"  # no argon2 hash: a station account has no password and logs in only with its token
+    else:
+        password = _read_password(args, args.username)
+        if password is None:
+            return 1
+        password_hash = Passwords().hash(password)
     store = _open(args)
     try:
         if store.get_user(args.username) is not None:
             return _fail(f"user {args.username!r} already exists")
-        store.create_user(args.username, role, Passwords().hash(password), actor=_actor())
+        try:
+            store.create_user(args.username, role, password_hash, actor=_actor(), station=station)
+        except ValueError as exc:
+            return _fail(str(exc))
     finally:
         store.close()
-    print(f"created {role} {args.username}")
-    if getattr(args, "generate_password", False):
+    print(f"created {role} {args.username}" + (f" for station {station}" if station else ""))
+    if role != "station" and getattr(args, "generate_password", False):
         print(f"password: {password}")
     return 0
 

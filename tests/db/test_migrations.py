@@ -21,12 +21,12 @@ def test_open_migrates_empty_database_to_head(empty_db_url):
     RecordStore(db_url).close()  # second open: already at head, nothing to do
     engine = make_engine(db_url)
     with engine.connect() as conn:
-        assert MigrationContext.configure(conn).get_current_revision() == "0004"
+        assert MigrationContext.configure(conn).get_current_revision() == "0005"
         names = set(sa.inspect(conn).get_table_names())
         roles = {r.name for r in conn.execute(sa.text("SELECT name FROM roles"))}
     engine.dispose()
     assert set(metadata.tables) <= names
-    assert roles == {"operator", "technician", "quality", "admin"}
+    assert roles == {"operator", "technician", "quality", "admin", "station"}
 
 
 def test_migrated_schema_matches_table_definitions(store):

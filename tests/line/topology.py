@@ -38,10 +38,13 @@ class Line:
         self.procs: dict[str, subprocess.Popen] = {}
         self.recipe = fast_recipe(tmp)
         self.store = RecordStore(pg_url)  # migrates the central database once, before anyone else opens it
-        for user, role in (("lead", "technician"), ("st-a", "technician"), ("st-b", "technician")):
-            if self.store.get_user(user) is None:
-                self.store.create_user(user, role, FAST_PASSWORDS.hash(f"{user}-pw-123"), actor="test")
-        self.tokens = {u: self.store.create_api_token(u, "line test", actor="test") for u in ("lead", "st-a", "st-b")}
+        if self.store.get_user("lead") is None:
+            self.store.create_user("lead", "technician", FAST_PASSWORDS.hash("lead-pw-123"), actor="test")
+        self.tokens = {"lead": self.store.create_api_token("lead", "line test", actor="test")}
+        for name in ("st-a", "st-b"):  # station accounts, each bound to its station (as deploy/init.sh makes them)
+            if self.store.get_user(name) is None:
+                self.store.create_user(name, "station", "!", actor="test", station=name)
+            self.tokens[name] = self.store.create_api_token(name, "line test", actor="test")
         self.api = httpx.Client(base_url=self.base, headers={"Authorization": f"Bearer {self.tokens['lead']}"},
                                 timeout=10)
 

@@ -16,7 +16,7 @@ from station.service.config import load_config
 from station.service.service import StationService
 from tests.service.helpers import fast_recipe, wait_for
 from tests.station.simproc import station_sim
-from tests.web.live import live_dashboard
+from tests.web.live import live_dashboard, station_token
 
 pytestmark = pytest.mark.timeout(240)
 ESTOP = 5
@@ -63,7 +63,7 @@ async def test_serve_refuses_a_latched_gimbal_until_a_technician_resets_it_from_
             tokens = {u: web.create_api_token(u, "tests", actor="test") for u in ("tess", "olga", "quinn")}
             clients = {u: httpx.Client(base_url=base, timeout=10, headers={"Authorization": f"Bearer {t}"})
                        for u, t in tokens.items()}
-            svc = await StationService(_config(tmp_path, sim, base, tokens["tess"])).start()
+            svc = await StationService(_config(tmp_path, sim, base, station_token(web, "st-x"))).start()
             try:
                 olga, tess, quinn = clients["olga"], clients["tess"], clients["quinn"]
                 await wait_for(lambda: svc.reports_sent > 0, 30, "the station's first report")

@@ -17,7 +17,7 @@ from station.service.cli import start_sim_bay
 from station.service.config import load_config
 from station.service.service import StationService
 from tests.service.helpers import station_toml, wait_for
-from tests.web.live import live_dashboard
+from tests.web.live import live_dashboard, station_token
 
 pytestmark = pytest.mark.timeout(240)
 FIXTURE = "sim-bay-1"  # a simulated bay's default fixture id
@@ -67,7 +67,8 @@ async def test_an_overdue_check_refuses_a_plate_until_a_technician_overrides_it(
         tokens = {u: web.create_api_token(u, "tests", actor="test") for u in ("tess", "olga")}
         olga, tess = (httpx.Client(base_url=base, timeout=10, headers={"Authorization": f"Bearer {tokens[u]}"})
                       for u in ("olga", "tess"))
-        cfg = _config(tmp_path, f'[dashboard]\nurl = "{base}"\ntoken = "{tokens["tess"]}"\nheartbeat_s = 0.2\n')
+        token = station_token(web, "st-f")
+        cfg = _config(tmp_path, f'[dashboard]\nurl = "{base}"\ntoken = "{token}"\nheartbeat_s = 0.2\n')
         svc = await StationService(cfg, sim_factory=start_sim_bay).start()
         try:
             await wait_for(lambda: svc.reports_sent > 0, 30, "the station's first report")

@@ -15,7 +15,7 @@ from web.security import Passwords
 
 # cheap argon2 parameters for tests only; the product uses the library's defaults
 FAST_PASSWORDS = Passwords(PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1))
-USERS = {"olga": "operator", "tess": "technician", "quinn": "quality", "ada": "admin"}
+USERS = {"olga": "operator", "tess": "technician", "quinn": "quality", "ada": "admin", "svc.st1": "station"}
 
 
 def password_of(username: str) -> str:
@@ -24,8 +24,17 @@ def password_of(username: str) -> str:
 
 def seed_users(store, passwords: Passwords = FAST_PASSWORDS) -> None:
     for name, role in USERS.items():
-        if store.get_user(name) is None:
-            store.create_user(name, role, passwords.hash(password_of(name)), actor="test")
+        if store.get_user(name) is None:  # the station account is bound to st1 (and can never log in)
+            store.create_user(name, role, passwords.hash(password_of(name)), actor="test",
+                              station="st1" if role == "station" else None)
+
+
+def station_token(store, station: str, username: str | None = None) -> str:
+    """An API token of the station account bound to `station` (created on first use), as deploy/init.sh does."""
+    username = username or f"svc.{station.lower()}"[:32]
+    if store.get_user(username) is None:
+        store.create_user(username, "station", "!", actor="test", station=station)
+    return store.create_api_token(username, f"station service {station}", actor="test")
 
 
 @contextmanager

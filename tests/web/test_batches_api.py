@@ -8,12 +8,13 @@ import time
 import httpx
 
 from db.batches import BatchQueue
+from tests.db.helpers import make_record
 from tests.web.conftest import login
-from tests.web.live import live_dashboard
+from tests.web.live import live_dashboard, station_token
 
 
 def station_client(base: str, store) -> httpx.Client:
-    token = store.create_api_token("tess", "station st1", actor="test")
+    token = station_token(store, "st1")
     return httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=10)
 
 
@@ -49,13 +50,16 @@ def test_a_batch_is_dispatched_to_idle_bays_and_followed_to_its_records(dashboar
     assert got["counts"] == {"queued": 6, "assigned": 4, "done": 0, "refused": 0, "cancelled": 0}
     refused = next(i for i in got["items"] if i["serial"] == serials[4])
     assert refused["state"] == "queued" and refused["tries"] == 1 and "bay-B is running" in refused["message"]
+    # the station's records reach the central store, then it reports the plate finished
+    run_ids = {s: str(app.state.store.write_run(make_record(s, o, station="st1")).run_id)
+               for s, o in zip(serials[:4], ["PASS", "FAIL", "PASS", "INTERRUPTED"], strict=True)}
     fin = [{"batch_id": batch["batch_id"], "command_id": a["id"], "bay": "A", "serial": s, "outcome": o,
-            "run_id": f"run-{s}"} for s, o in zip(serials[:4], ["PASS", "FAIL", "PASS", "INTERRUPTED"], strict=True)]
+            "run_id": run_ids[s]} for s, o in zip(serials[:4], ["PASS", "FAIL", "PASS", "INTERRUPTED"], strict=True)]
     report(st, {"A": "running", "B": "running", "C": "running"}, finished=fin)
     got = tess.get(f"/api/v1/batches/{batch['batch_id']}").json()
     by = {i["serial"]: i for i in got["items"]}
     assert [by[s]["state"] for s in serials[:4]] == ["done", "done", "done", "queued"]
-    assert by[serials[1]]["outcome"] == "FAIL" and by[serials[0]]["run_id"] == f"run-{serials[0]}"
+    assert by[serials[1]]["outcome"] == "FAIL" and by[serials[0]]["run_id"] == run_ids[serials[0]]
     assert by[serials[3]]["outcome"] == "INTERRUPTED"  # a station fault: back in the queue for a retest
     # the same finished units reported again (at-least-once delivery) change nothing
     report(st, {"A": "running", "B": "running", "C": "running"}, finished=fin)

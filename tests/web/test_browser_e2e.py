@@ -25,7 +25,7 @@ import sqlalchemy as sa
 from db.schema import dispositions, runs
 from tests.service.helpers import fast_recipe, wait_until
 from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted
-from tests.web.live import FAST_PASSWORDS, password_of, seed_users, serve
+from tests.web.live import FAST_PASSWORDS, password_of, seed_users, serve, station_token
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
 UNITS = 4
@@ -95,7 +95,7 @@ class RealLine:
                               passwords=FAST_PASSWORDS)
         self.base = self._stack.enter_context(serve(self.app))
         self._stack.callback(self.app.state.hub.close)  # ends the pages' streams, or uvicorn waits for them
-        token = self.store.create_api_token("tess", "e2e station service", actor="test")
+        token = station_token(self.store, "st-e2e")
         self.cfg = StationConfig(
             station=StationSection(name="st-e2e", data_dir=data, recipe=recipe, speed=self.speed,
                                    shutdown_grace_s=0),

@@ -7,14 +7,17 @@ from __future__ import annotations
 import pytest
 
 from tests.web.conftest import admin_token, bearer, login
-from tests.web.live import UNSAFE_METHODS, api_operations, probe, sample_url
+from tests.web.live import UNSAFE_METHODS, api_operations, probe, route_permissions, sample_url
+from web.permissions import allowed
 
 CSRF_WORDS = "CSRF token missing or wrong"
 LOGIN = ("POST", "/api/v1/session")  # makes the session, so it has no CSRF token to check yet
 
 
-def _unsafe(app):
-    ops = [(m, p, r) for m, p, r in api_operations(app) if m in UNSAFE_METHODS and (m, p) != LOGIN]
+def _unsafe(app, admin_may: bool = False):
+    """`admin_may`: only the operations an admin's permissions allow (not a station's report)."""
+    ops = [(m, p, r) for m, p, r in api_operations(app) if m in UNSAFE_METHODS and (m, p) != LOGIN
+           and (not admin_may or all(allowed("admin", perm) for perm in route_permissions(r)))]
     assert len(ops) >= 5, ops  # the users routes alone have more: an empty list would pass vacuously
     return ops
 
@@ -42,7 +45,7 @@ def test_unsafe_requests_with_the_right_csrf_token_pass_the_check(dashboard):
     base, app = dashboard
     client = login(base, "ada")
     wrong = []
-    for method, path, route in _unsafe(app):
+    for method, path, route in _unsafe(app, admin_may=True):
         if (method, path) == ("DELETE", "/api/v1/session"):
             continue  # would log the client out for the rest of the loop
         status, body = probe(client, method, sample_url(route), json={})
@@ -55,7 +58,7 @@ def test_bearer_token_needs_no_csrf(dashboard, web_store):
     base, app = dashboard
     client = bearer(base, admin_token(web_store))
     wrong = []
-    for method, path, route in _unsafe(app):
+    for method, path, route in _unsafe(app, admin_may=True):
         status, body = probe(client, method, sample_url(route), json={})
         if status in (401, 403):
             wrong.append(f"{method} {path}: {status} {body[:120]}")

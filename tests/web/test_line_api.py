@@ -15,6 +15,7 @@ import pytest
 
 from tests.web.conftest import login
 from tests.web.live import live_dashboard
+from tests.web.live import station_token as live_station_token
 from web.line_models import Command, StationReport
 
 
@@ -97,8 +98,12 @@ class ScriptedStation:
         self.client.close()
 
 
-def station_token(app, username: str = "tess") -> str:
-    return app.state.store.create_api_token(username, "scripted station", actor="test")
+def station_token(app, station: str = "st1") -> str:
+    return live_station_token(app.state.store, station)
+
+
+def person_token(app, username: str) -> str:
+    return app.state.store.create_api_token(username, "a person's automation", actor="test")
 
 
 class SSE:
@@ -165,7 +170,7 @@ def test_report_answer_round_trip(line):
     olga = login(base, "olga")
     view = olga.get("/api/v1/line").json()
     s = view["stations"][0]
-    assert (s["station"], s["online"], s["reporter"], s["version"]) == ("st1", True, "tess", "scripted-1")
+    assert (s["station"], s["online"], s["reporter"], s["version"]) == ("st1", True, "svc.st1", "scripted-1")
     b = bay_of(view)
     assert (b["state"], b["reported_state"], b["plate_size"], b["commands"]) == ("idle", "idle", 8, [])
     assert view["serial_pattern"] == app.state.store.policy.serial_pattern
@@ -217,10 +222,10 @@ def test_a_broken_dispatcher_does_not_cut_the_station_off(line):
 def test_report_needs_the_permission_and_a_matching_station(line):
     base, app, st = line
     body = st.body()
-    assert st.client.post("/api/v1/stations/other/report", json=body).status_code == 422
+    assert st.client.post("/api/v1/stations/other/report", json=body).status_code == 403  # not its station
     assert st.client.post("/api/v1/stations/st1/report", json={**body, "extra": 1}).status_code == 422
     operator = httpx.post(f"{base}/api/v1/stations/st1/report", json=body,
-                          headers={"Authorization": f"Bearer {station_token(app, 'olga')}"})
+                          headers={"Authorization": f"Bearer {person_token(app, 'olga')}"})
     assert operator.status_code == 403
     assert httpx.post(f"{base}/api/v1/stations/st1/report", json=body).status_code == 401
     assert app.state.hub.station_count() == 0

@@ -8,7 +8,7 @@ import httpx
 import pytest
 from fastapi.routing import APIRoute, APIWebSocketRoute
 
-from tests.web.conftest import login
+from tests.web.conftest import bearer, login
 from tests.web.live import (
     API_PREFIX,
     PUBLIC_API,
@@ -18,6 +18,7 @@ from tests.web.live import (
     probe,
     route_permissions,
     sample_url,
+    station_token,
 )
 from web.permissions import PERMISSIONS, ROLE_PERMISSIONS, allowed
 
@@ -74,7 +75,10 @@ def test_anonymous_gets_401_everywhere(dashboard):
 @pytest.mark.parametrize("role", sorted(ROLE_PERMISSIONS))
 def test_role_permission_matrix(dashboard, role):
     base, app = dashboard
-    client = login(base, USER_OF_ROLE[role])
+    if role == "station":  # a station account has no session: it calls with its token
+        client = bearer(base, station_token(app.state.store, "st1"))
+    else:
+        client = login(base, USER_OF_ROLE[role])
     wrong = []
     checked = 0
     for method, path, route in api_operations(app):
@@ -92,4 +96,4 @@ def test_role_permission_matrix(dashboard, role):
             wrong.append(f"{method} {path}: {role} holds {sorted(perms)} but got {status} {body[:120]}")
     assert checked, "no routes with a permission were found"
     assert not wrong, "\n".join(wrong)
-    assert client.get("/api/v1/session").status_code == 200  # the session survived the sweep
+    assert client.get("/api/v1/session").status_code == 200  # the session (or token) survived the sweep

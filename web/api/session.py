@@ -48,7 +48,9 @@ def login(body: Login, request: Request, response: Response) -> Me:
                             headers={"Retry-After": str(wait)})
     user = st.store.get_user(body.username)
     stored = user.get("password_hash") if user else None
-    if not st.passwords.verify(stored, body.password) or user is None or user.get("disabled_at"):
+    # a station account never holds a session: it reports with its token, and a person must not log in as it
+    if (not st.passwords.verify(stored, body.password) or user is None or user.get("disabled_at")
+            or user["role"] == "station"):
         throttle.failed(body.username)
         # one answer for all three, so the login does not tell who exists or who is disabled
         raise HTTPException(401, "wrong username or password")

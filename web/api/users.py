@@ -45,6 +45,7 @@ class UserOut(BaseModel):
     created_at: datetime
     disabled_at: datetime | None = None
     disabled: bool
+    station: str | None = None  # a station account's one station
 
 
 class NewPassword(BaseModel):
@@ -55,12 +56,16 @@ class NewPassword(BaseModel):
 class NewUser(NewPassword):
     username: str = Field(pattern=USERNAME_PATTERN, min_length=2, max_length=32, description=USERNAME_RULE)
     role: Role
+    station: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$", min_length=1, max_length=64,
+                                description="role station only: the one station this account reports as")
 
     @model_validator(mode="after")
     def _not_the_username(self) -> NewUser:
         problem = password_problem(self.password, self.username)
         if problem:
             raise ValueError(problem)
+        if (self.role == "station") != (self.station is not None):
+            raise ValueError("a station account (role station) needs `station`, and only it takes one")
         return self
 
 
@@ -94,7 +99,7 @@ _CONFLICT = {409: {"model": Problem, "description": "the change would leave no a
 
 def _user_out(u: dict) -> UserOut:
     return UserOut(username=u["username"], role=u["role"], created_at=u["created_at"],
-                   disabled_at=u["disabled_at"], disabled=u["disabled_at"] is not None)
+                   disabled_at=u["disabled_at"], disabled=u["disabled_at"] is not None, station=u.get("station"))
 
 
 def _token_out(t: dict, now: datetime) -> TokenOut:
@@ -131,7 +136,8 @@ def create_user(body: NewUser, request: Request, p: Manager) -> UserOut:
     if st.store.get_user(body.username) is not None:
         raise HTTPException(409, f"user {body.username!r} already exists")
     try:
-        u = st.store.create_user(body.username, body.role, st.passwords.hash(body.password), actor=p.username)
+        u = st.store.create_user(body.username, body.role, st.passwords.hash(body.password), actor=p.username,
+                                 station=body.station)
     except ValueError as exc:  # lost a race with another create of the same name
         raise HTTPException(409, str(exc)) from exc
     return _user_out(u)
@@ -152,6 +158,8 @@ def change_role(username: Username, body: RoleChange, request: Request,
         return _user_out(u)
     if u["role"] == "admin":
         _keep_an_admin(st.store, username, p)
+    if "station" in (u["role"], body.role):
+        raise HTTPException(409, "the station role is neither given nor taken away: create or disable the account")
     u = st.store.set_user_role(username, body.role, actor=p.username)
     st.sessions.drop_user(username)
     return _user_out(u)
