@@ -1,4 +1,4 @@
-"""`station records ...`: show, export, verify, heads, status, forward-status.
+"""`station records ...`: show, export, verify, heads, status, forward-status, migrate, grant.
 
 `station/cli.py` calls `add_records_parser(subparsers)`; the parser sets `func` to a callable taking the
 parsed args and returning an exit code. `python -m db.cli records ...` runs the same commands stand-alone.
@@ -68,6 +68,11 @@ def add_records_parser(subparsers) -> argparse.ArgumentParser:
     st = sub.add_parser("status", help="a unit's current status under the retest policy")
     st.add_argument("serial")
     sub.add_parser("forward-status", help="store-and-forward queue: pending runs, since when, last error")
+    sub.add_parser("migrate", help="bring the schema up to date (on PostgreSQL: as the owner role)")
+    g = sub.add_parser("grant", help="PostgreSQL, as the owner: give the dashboard's and stations' login roles "
+                                     "their privileges (INSERT and SELECT on records, nothing more); after migrate")
+    g.add_argument("--dashboard", action="append", default=[], metavar="ROLE", help="the dashboard's login role")
+    g.add_argument("--station", action="append", default=[], metavar="ROLE", help="a station's login role")
     return p
 
 
@@ -188,6 +193,29 @@ def _verify(store: RecordStore, args) -> int:
     return 0
 
 
+def _grant(store: RecordStore, args) -> int:
+    from db.roles import grant
+
+    if not (args.dashboard or args.station):
+        raise CliError("grant: name at least one --dashboard or --station role")
+    if store.dialect != "postgresql":
+        raise CliError("grant: database roles are PostgreSQL's (this store is SQLite)")
+    try:
+        with store.engine.begin() as conn:
+            grant(conn, dashboard=args.dashboard, station=args.station)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    except Exception as exc:
+        text = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        raise CliError(f"grant failed (run it as the owner role, after migrate): {text[0] if text else exc}") \
+            from exc
+    for role in args.dashboard:
+        print(f"granted dashboard privileges to {role}")
+    for role in args.station:
+        print(f"granted station privileges to {role}")
+    return 0
+
+
 def run_records(args) -> int:
     try:
         store = _open(args)
@@ -221,6 +249,13 @@ def _dispatch(store: RecordStore, args) -> int:
     if cmd == "status":
         print(json.dumps(store.unit_status(args.serial).model_dump(mode="json"), indent=2))
         return 0
+    if cmd == "migrate":  # opening the store has migrated it
+        from db.engine import current_revision
+
+        print(f"schema at revision {current_revision(store.engine)}")
+        return 0
+    if cmd == "grant":
+        return _grant(store, args)
     with store.engine.connect() as conn:
         rows = forward_status(conn)
     print(json.dumps(rows, indent=2, default=str) if rows else "no forwarding target configured")

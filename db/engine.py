@@ -103,8 +103,20 @@ def migrate(engine: Engine) -> None:
     from alembic import command
 
     cfg = alembic_config()
-    with engine.begin() as conn:
-        if conn.dialect.name == "postgresql":
-            conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": PG_CHAIN_LOCK})
-        cfg.attributes["connection"] = conn
-        command.upgrade(cfg, "head")
+    try:
+        with engine.begin() as conn:
+            if conn.dialect.name == "postgresql":
+                conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": PG_CHAIN_LOCK})
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, "head")
+    except sa.exc.ProgrammingError as exc:
+        if getattr(getattr(exc, "orig", None), "sqlstate", None) != "42501":  # insufficient_privilege
+            raise
+        # the dashboard's and stations' roles own nothing and may not change the schema
+        raise SchemaError(f"the schema is at revision {current_revision(engine)}, this code needs {SCHEMA_HEAD}, "
+                          f"and the database role {engine.url.username!r} may not migrate it: run `station "
+                          "records migrate` as the owner role, then `station records grant`") from exc
+
+
+class SchemaError(RuntimeError):
+    """The schema is not the one this code needs, and this connection may not change it."""

@@ -64,6 +64,7 @@ class ForwardingStore:
         max_backoff: float = 30.0,
         start: bool = True,
         central_kwargs: dict[str, Any] | None = None,
+        central_check: Callable[[sa.Connection], None] | None = None,
     ) -> None:
         self.local = RecordStore(local_url, policy=policy, clock=clock)
         self.central_url = central_url
@@ -72,6 +73,7 @@ class ForwardingStore:
         self.retry_interval = retry_interval
         self.max_backoff = max_backoff
         self._central_kwargs = central_kwargs or {}
+        self._central_check = central_check  # raises when the central login must not be used (db.roles)
         self._central: RecordStore | None = None
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -189,9 +191,15 @@ class ForwardingStore:
     def _central_store(self) -> RecordStore:
         if self._central is None:
             # create_dir=False: a central SQLite file on an absent mount must fail, not be created locally.
-            self._central = RecordStore(
-                self.central_url, policy=self.policy, create_dir=False, **self._central_kwargs
-            )
+            central = RecordStore(self.central_url, policy=self.policy, create_dir=False, **self._central_kwargs)
+            if self._central_check is not None:
+                try:
+                    with central.engine.connect() as conn:
+                        self._central_check(conn)
+                except BaseException:
+                    central.close()
+                    raise
+            self._central = central
         return self._central
 
     def _drop_central(self) -> None:

@@ -16,6 +16,8 @@ def add_serve_parser(sub) -> None:
     s.add_argument("--config", required=True, help="station.toml (see docs/operations.md)")
     s.add_argument("--speed", type=float, default=None, help="override [station] speed (simulated bays)")
     s.add_argument("--grace", type=float, default=None, help="override [station] shutdown_grace_s")
+    s.add_argument("--allow-privileged-db", action="store_true",
+                   help="run even if the central PostgreSQL login is a superuser or owns the tables (tests only)")
     s.set_defaults(func=serve_command)
 
 
@@ -27,6 +29,8 @@ def serve_command(args) -> int:
         overrides["station"] = {"speed": args.speed}
     if args.grace is not None:
         overrides.setdefault("station", {})["shutdown_grace_s"] = args.grace
+    if args.allow_privileged_db:
+        overrides.setdefault("station", {})["allow_privileged_db"] = True
     try:
         cfg = load_config(args.config, overrides)
         if cfg.dashboard is not None:

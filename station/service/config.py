@@ -1,7 +1,8 @@
 """`station.toml`: the station service's configuration, validated with file/field/problem errors.
 
 [station]   name, data_dir, db (local store), central (the line's PostgreSQL, store-and-forward), recipe,
-            speed (simulated bays only: at most this fast; a bay's own world clock times its runs), shutdown_grace_s
+            speed (simulated bays only: at most this fast; a bay's own world clock times its runs), shutdown_grace_s,
+            allow_privileged_db (run even when the central login is a superuser or the tables' owner)
 [dashboard] url, token (or token_env / token_file), heartbeat_s
 [queue]     file (CSV of serial numbers), generate (the demo's endless feeder), idle_s
 [[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects} or gimbal + units;
@@ -73,6 +74,8 @@ class StationSection(_Strict):
     recipe: Path = Path("recipes/nt-ars-standard.toml")
     speed: float = Field(1.0, ge=1.0, le=100.0)  # an upper bound: a simulated bay's runs read its world's clock
     shutdown_grace_s: float = Field(300.0, ge=0.0)  # wall seconds to let the cycle in hand finish
+    # a central PostgreSQL login that is a superuser or owns the tables is refused unless this says otherwise
+    allow_privileged_db: bool = False
 
 
 class DashboardSection(_Strict):

@@ -261,5 +261,11 @@ def _open_writer(cfg: StationConfig, plan):
     policy = Policy(max_attempts={plan.recipe_name: plan.max_attempts})
     local = cfg.station.db or default_url(str(cfg.station.data_dir))
     if cfg.station.central:
-        return ForwardingStore(local, cfg.station.central, policy=policy)
+        from db.roles import check_central, refuse_privileged
+
+        if cfg.station.allow_privileged_db:  # a test bench or the demo; never a line
+            log.warning("[station] allow_privileged_db: the central login is not checked")
+            return ForwardingStore(local, cfg.station.central, policy=policy)
+        check_central(cfg.station.central)  # a superuser or the tables' owner could rewrite the records
+        return ForwardingStore(local, cfg.station.central, policy=policy, central_check=refuse_privileged)
     return RecordStore(local, policy=policy)
