@@ -1,11 +1,16 @@
 # A calibration line: the central PostgreSQL, the dashboard, and two station services with two simulated bays
 # each. docs/operations.md explains it; tests/test_deployment.py checks it statically (no Docker engine there).
 #
-#   export NTARS_DB_PASSWORD=...  NTARS_ADMIN_PASSWORD=...    # or put them in .env next to this file
+#   export NTARS_PG_SUPERUSER_PASSWORD=... NTARS_OWNER_DB_PASSWORD=... NTARS_DASHBOARD_DB_PASSWORD=... \
+#          NTARS_STATION_A_DB_PASSWORD=... NTARS_STATION_B_DB_PASSWORD=... NTARS_ADMIN_PASSWORD=...  # or in .env
 #   docker compose up -d --build
 #   open http://localhost:8080 and log in as admin
 #
-# The database password reaches the programs as PGPASSWORD (libpq reads it), never inside a URL or a config file.
+# Database roles (docs/operations.md, "Security model"): the image's superuser only makes the roles
+# (deploy/db-roles.sh, at the database's first start); ntars_owner owns the tables and runs the migrations
+# (`migrate`); the dashboard (ntars_dashboard) and each station (ntars_station_a, ntars_station_b) log in as
+# roles that own nothing and may only INSERT and SELECT records. Each password reaches its program as PGPASSWORD
+# (libpq reads it), never inside a URL or a config file.
 
 x-station-image: &station-image
   build:
@@ -14,33 +19,54 @@ x-station-image: &station-image
   image: ntars-station:0.1.0
   init: true  # a real PID 1: signals are forwarded, the analysis worker's zombies reaped
 
-x-db-env: &db-env
-  PGPASSWORD: ${NTARS_DB_PASSWORD:?set NTARS_DB_PASSWORD (see docs/operations.md)}
+x-stations: &stations "station-a station-b"
 
 services:
   postgres:
     image: postgres:16
     restart: unless-stopped
     environment:
-      POSTGRES_USER: ntars
+      POSTGRES_USER: postgres
       POSTGRES_DB: records
-      POSTGRES_PASSWORD: ${NTARS_DB_PASSWORD:?set NTARS_DB_PASSWORD (see docs/operations.md)}
+      POSTGRES_PASSWORD: ${NTARS_PG_SUPERUSER_PASSWORD:?set NTARS_PG_SUPERUSER_PASSWORD (see docs/operations.md)}
+      # read by deploy/db-roles.sh at the first start (an empty pgdata volume)
+      NTARS_STATIONS: *stations
+      NTARS_OWNER_DB_PASSWORD: ${NTARS_OWNER_DB_PASSWORD:?set NTARS_OWNER_DB_PASSWORD (see docs/operations.md)}
+      NTARS_DASHBOARD_DB_PASSWORD: ${NTARS_DASHBOARD_DB_PASSWORD:?set NTARS_DASHBOARD_DB_PASSWORD (see docs/operations.md)}
+      NTARS_STATION_A_DB_PASSWORD: ${NTARS_STATION_A_DB_PASSWORD:?set NTARS_STATION_A_DB_PASSWORD (see docs/operations.md)}
+      NTARS_STATION_B_DB_PASSWORD: ${NTARS_STATION_B_DB_PASSWORD:?set NTARS_STATION_B_DB_PASSWORD (see docs/operations.md)}
     volumes:
       - pgdata:/var/lib/postgresql/data
+      - ./deploy/db-roles.sh:/docker-entrypoint-initdb.d/10-ntars-roles.sh:ro
     healthcheck:
-      test: ["CMD-SHELL", "pg_isready -h 127.0.0.1 -U ntars -d records"]
+      test: ["CMD-SHELL", "pg_isready -h 127.0.0.1 -U postgres -d records"]
       interval: 5s
       timeout: 5s
       retries: 20
 
+  migrate:
+    <<: *station-image
+    # one-shot and idempotent, as the owner: the schema migrations, then each program role's privileges
+    entrypoint: ["/bin/sh", "/opt/ntars/migrate.sh"]
+    restart: "no"
+    environment:
+      PGPASSWORD: ${NTARS_OWNER_DB_PASSWORD:?set NTARS_OWNER_DB_PASSWORD (see docs/operations.md)}
+      NTARS_DB: postgresql://ntars_owner@postgres:5432/records
+      NTARS_STATIONS: *stations
+    volumes:
+      - ./deploy/migrate.sh:/opt/ntars/migrate.sh:ro
+    depends_on:
+      postgres:
+        condition: service_healthy
+
   dashboard:
     <<: *station-image
     restart: unless-stopped
-    # opening the records store runs the schema migrations, so the dashboard upgrades the central schema
-    command: ["web", "--db", "postgresql://ntars@postgres:5432/records", "--host", "0.0.0.0", "--port", "8080",
-              "--recordings", "/data/station-a", "--recordings", "/data/station-b"]
+    # its role may not change the schema: `migrate` has brought it up to date
+    command: ["web", "--db", "postgresql://ntars_dashboard@postgres:5432/records", "--host", "0.0.0.0",
+              "--port", "8080", "--recordings", "/data/station-a", "--recordings", "/data/station-b"]
     environment:
-      <<: *db-env
+      PGPASSWORD: ${NTARS_DASHBOARD_DB_PASSWORD:?set NTARS_DASHBOARD_DB_PASSWORD (see docs/operations.md)}
     ports:
       - "8080:8080"
     volumes:
@@ -48,6 +74,8 @@ services:
     depends_on:
       postgres:
         condition: service_healthy
+      migrate:
+        condition: service_completed_successfully
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=4)"]
       interval: 5s
@@ -57,15 +85,16 @@ services:
 
   init:
     <<: *station-image
-    # one-shot and idempotent: the first admin, the station accounts and their API token files
+    # one-shot and idempotent: the first admin, the station accounts and their API token files (as the
+    # dashboard's role: users and tokens are the dashboard's tables)
     entrypoint: ["/bin/sh", "/opt/ntars/init.sh"]
     restart: "no"
     environment:
-      <<: *db-env
-      NTARS_DB: postgresql://ntars@postgres:5432/records
+      PGPASSWORD: ${NTARS_DASHBOARD_DB_PASSWORD:?set NTARS_DASHBOARD_DB_PASSWORD (see docs/operations.md)}
+      NTARS_DB: postgresql://ntars_dashboard@postgres:5432/records
       NTARS_ADMIN_USER: admin
       NTARS_ADMIN_PASSWORD: ${NTARS_ADMIN_PASSWORD:?set NTARS_ADMIN_PASSWORD (see docs/operations.md)}
-      NTARS_STATIONS: station-a station-b
+      NTARS_STATIONS: *stations
       NTARS_TOKEN_DIR: /var/lib/ntars/tokens
     volumes:
       - ./deploy/init.sh:/opt/ntars/init.sh:ro
@@ -78,8 +107,8 @@ services:
     <<: *station-image
     restart: unless-stopped
     command: ["serve", "--config", "/etc/ntars/station-a.toml"]
-    environment:
-      <<: *db-env
+    environment:  # its own role (ntars_station_a, the config's central URL)
+      PGPASSWORD: ${NTARS_STATION_A_DB_PASSWORD:?set NTARS_STATION_A_DB_PASSWORD (see docs/operations.md)}
     stop_grace_period: 330s  # > shutdown_grace_s: the cycle in hand finishes before Docker sends SIGKILL
     volumes:
       - ./deploy/station-a.toml:/etc/ntars/station-a.toml:ro
@@ -98,7 +127,7 @@ services:
     restart: unless-stopped
     command: ["serve", "--config", "/etc/ntars/station-b.toml"]
     environment:
-      <<: *db-env
+      PGPASSWORD: ${NTARS_STATION_B_DB_PASSWORD:?set NTARS_STATION_B_DB_PASSWORD (see docs/operations.md)}
     stop_grace_period: 330s
     volumes:
       - ./deploy/station-b.toml:/etc/ntars/station-b.toml:ro

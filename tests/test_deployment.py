@@ -34,10 +34,14 @@ DOCKERFILE = ROOT / "Dockerfile"
 DOCS = ROOT / "docs" / "operations.md"
 SYSTEMD = ROOT / "deploy" / "systemd"
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
-SERVICES = {"postgres", "dashboard", "init", "station-a", "station-b"}
+SERVICES = {"postgres", "migrate", "dashboard", "init", "station-a", "station-b"}
 POSTGRES_PORT = 5432  # the postgres image listens there unless its command says otherwise
 # what a variable the compose file requires stands for in these checks
-COMPOSE_ENV = {"NTARS_DB_PASSWORD": "db-secret", "NTARS_ADMIN_PASSWORD": "Admin-secret-42"}
+# (each its own value, so a test can tell which password reaches which program)
+COMPOSE_ENV = {"NTARS_PG_SUPERUSER_PASSWORD": "su-secret", "NTARS_OWNER_DB_PASSWORD": "owner-secret",
+               "NTARS_DASHBOARD_DB_PASSWORD": "dash-secret", "NTARS_STATION_A_DB_PASSWORD": "sta-secret",
+               "NTARS_STATION_B_DB_PASSWORD": "stb-secret", "NTARS_ADMIN_PASSWORD": "Admin-secret-42"}
+ROLE_PREFIX = "ntars_"  # deploy/db-roles.sh's default
 
 
 # ---- parsing helpers -------------------------------------------------------------------------------------
@@ -302,7 +306,7 @@ def test_images_and_build_contexts_exist(line):
             assert ctx.is_dir(), f"{svc.name}: build context {ctx} is missing"
             dockerfile = "Dockerfile" if isinstance(build, str) else build.get("dockerfile", "Dockerfile")
             assert (ctx / dockerfile).is_file(), f"{svc.name}: {dockerfile} is missing"
-    assert sum(1 for s in line.values() if station_image(s.spec)) == 4  # dashboard, init, two stations
+    assert sum(1 for s in line.values() if station_image(s.spec)) == 5  # migrate, dashboard, init, two stations
 
 
 def test_mounts_exist_and_named_volumes_are_declared(line):
@@ -362,16 +366,33 @@ def test_healthchecks_probe_the_listening_port(line):
     assert any(m.target == "/var/lib/postgresql/data" and not m.bind for m in pg.mounts), "pgdata: a named volume"
 
 
-def check_postgres_url(url: str, line: dict[str, Service], user: Service, where: str) -> None:
+def role_of(station: str) -> str:
+    """A station's database role, as deploy/db-roles.sh and deploy/migrate.sh name it."""
+    return ROLE_PREFIX + station.replace("-", "_").replace(".", "_")
+
+
+def password_var(station: str) -> str:
+    return f"NTARS_{station.upper().replace('-', '_').replace('.', '_')}_DB_PASSWORD"
+
+
+def check_postgres_url(url: str, line: dict[str, Service], user: Service, where: str, role: str) -> None:
+    """`url` is the line's database, logged in as `role` (never the image's superuser), with `role`'s password
+    (the variable deploy/db-roles.sh set it from) in the program's PGPASSWORD."""
     u = urlsplit(url)
     assert u.scheme in ("postgresql", "postgres", "postgresql+psycopg"), f"{where}: {url}"
     assert u.hostname in line, f"{where}: {url} names no service"
     pg = line[u.hostname]
     assert str(pg.spec.get("image", "")).startswith("postgres:"), f"{where}: {u.hostname} is not PostgreSQL"
     assert (u.port or POSTGRES_PORT) in pg.listens, f"{where}: {url} is not the port {u.hostname} listens on"
-    assert u.username == pg.env["POSTGRES_USER"] and u.path.lstrip("/") == pg.env["POSTGRES_DB"], where
+    assert u.path.lstrip("/") == pg.env["POSTGRES_DB"], where
+    assert u.username != pg.env["POSTGRES_USER"], f"{where}: logs in as the superuser {u.username}"
+    assert u.username == role, f"{where}: logs in as {u.username}, its role is {role}"
     assert u.password is None, f"{where}: keep the password out of the URL (PGPASSWORD)"
     assert "PGPASSWORD" in user.env, f"{where}: {user.name} has no PGPASSWORD for {url}"
+    var = {ROLE_PREFIX + "owner": "NTARS_OWNER_DB_PASSWORD", ROLE_PREFIX + "dashboard": "NTARS_DASHBOARD_DB_PASSWORD"}
+    expected = var.get(role) or next(password_var(s) for s in pg.env["NTARS_STATIONS"].split() if role_of(s) == role)
+    assert user.env["PGPASSWORD"] == pg.env[expected] == COMPOSE_ENV[expected], \
+        f"{where}: {user.name}'s PGPASSWORD is not {role}'s password ${expected}"
     deps = user.spec.get("depends_on") or {}
     assert u.hostname in deps or any(u.hostname in (line[d].spec.get("depends_on") or {}) for d in deps), \
         f"{user.name} does not wait for {u.hostname}"
@@ -381,7 +402,7 @@ def test_the_dashboard(line):
     dash = line["dashboard"]
     assert dash.args is not None and dash.args.command == "web"
     assert dash.listens == {8080: "0.0.0.0"}
-    check_postgres_url(dash.args.db, line, dash, "dashboard --db")
+    check_postgres_url(dash.args.db, line, dash, "dashboard --db", ROLE_PREFIX + "dashboard")
     for root in dash.args.recordings:
         m = dash.mount_for(root)
         assert m is not None and not m.bind, f"dashboard --recordings {root}: not on a mounted volume"
@@ -394,9 +415,9 @@ def test_station_configs_load_and_point_at_the_line(line, stations):
     for svc in stations:
         cfg, where = svc.config, f"{svc.name} ({svc.args.config})"
         assert len(cfg.bay) == 2 and all(b.sim is not None for b in cfg.bay), f"{where}: two simulated bays"
-        check_postgres_url(cfg.station.central, line, svc, f"{where} central")
-        if cfg.station.db is not None and cfg.station.db.startswith("postgres"):
-            check_postgres_url(cfg.station.db, line, svc, f"{where} db")
+        check_postgres_url(cfg.station.central, line, svc, f"{where} central", role_of(cfg.station.name))
+        assert not cfg.station.allow_privileged_db, f"{where}: a line never allows a privileged database login"
+        assert cfg.station.db is None or not cfg.station.db.startswith("postgres"), f"{where}: db is its own SQLite"
         # the dashboard: a service listening on that port on all interfaces, waited for
         u = urlsplit(cfg.dashboard.url)
         assert u.hostname in line, f"{where}: dashboard url {cfg.dashboard.url} names no service"
@@ -457,11 +478,47 @@ def test_init_script_commands_parse(line, parser):
     for text, args in commands:
         ns = parse(parser, args, f"{path.name}: {text}")
         assert ns.command == "users"
-        check_postgres_url(ns.db, line, init, f"{path.name}: {text}")
+        check_postgres_url(ns.db, line, init, f"{path.name}: {text}", ROLE_PREFIX + "dashboard")
         verbs.add(ns.users_cmd)
+        if ns.users_cmd == "add":
+            assert ns.role == "station" and ns.station, f"{path.name}: a station's account has the station role"
     assert {"create-admin", "add", "token", "list"} <= verbs
     assert "--password-stdin" in path.read_text()
     assert env["NTARS_ADMIN_PASSWORD"] == COMPOSE_ENV["NTARS_ADMIN_PASSWORD"], "the admin password from the env"
+
+
+def test_database_roles_are_made_migrated_and_used(line, stations, parser):
+    pg = line["postgres"]
+    # the roles: made by deploy/db-roles.sh at the database's first start, for every station of the line
+    roles_script = pg.project_path("/docker-entrypoint-initdb.d/10-ntars-roles.sh")
+    assert roles_script is not None and roles_script.is_file() and roles_script.name == "db-roles.sh"
+    names = pg.env["NTARS_STATIONS"].split()
+    assert sorted(names) == sorted(s.config.station.name for s in stations)
+    for name in names:
+        assert password_var(name) in pg.env, f"postgres: db-roles.sh needs ${password_var(name)}"
+    assert {"NTARS_OWNER_DB_PASSWORD", "NTARS_DASHBOARD_DB_PASSWORD"} <= set(pg.env)
+    text = roles_script.read_text()
+    for attr in ("NOSUPERUSER", "NOCREATEROLE", "NOCREATEDB", "NOBYPASSRLS", "REVOKE CREATE ON SCHEMA public"):
+        assert attr in text, f"db-roles.sh does not say {attr}"
+    # the owner migrates and grants, before the dashboard starts
+    mig = line["migrate"]
+    script = mig.project_path(next(a for a in mig.spec["entrypoint"] if a.endswith(".sh")))
+    assert script is not None and script.is_file()
+    assert mig.env["NTARS_STATIONS"] == pg.env["NTARS_STATIONS"] == line["init"].env["NTARS_STATIONS"]
+    verbs = set()
+    for text_line, args in station_commands(script.read_text(), mig.env):
+        ns = parse(parser, args, f"{script.name}: {text_line}")
+        assert ns.command == "records", text_line
+        check_postgres_url(ns.db, line, mig, f"{script.name}: {text_line}", ROLE_PREFIX + "owner")
+        verbs.add(ns.records_cmd)
+    assert verbs == {"migrate", "grant"}
+    assert "--dashboard \"${NTARS_ROLE_PREFIX}dashboard\"" in script.read_text()
+    assert "--station" in script.read_text()
+    assert line["dashboard"].spec["depends_on"]["migrate"]["condition"] == "service_completed_successfully"
+    # nobody but postgres itself holds the superuser's password
+    for svc in line.values():
+        if svc.name != "postgres":
+            assert COMPOSE_ENV["NTARS_PG_SUPERUSER_PASSWORD"] not in svc.env.values(), svc.name
 
 
 # ---- Dockerfile ------------------------------------------------------------------------------------------

@@ -55,3 +55,34 @@ def temp_database(prefix: str = "records_test", template: str | None = None):
     finally:
         with _connect() as conn:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@contextlib.contextmanager
+def login_roles(db_url: str, stations: tuple[str, ...] = ()):
+    """Login roles for the dashboard and each station on a migrated database, with the privileges
+    `station records grant` gives (db.roles), uniquely named; yields {"dashboard"|station: URL}; dropped after."""
+    import sqlalchemy as sa
+
+    from db.engine import make_engine
+    from db.roles import grant
+
+    tag = uuid.uuid4().hex[:8]
+    names = {"dashboard": f"t{tag}_dashboard", **{s: f"t{tag}_{s.replace('-', '_').replace('.', '_')}" for s in
+                                                  stations}}
+    with _connect() as conn:
+        for role in names.values():
+            conn.execute(f'CREATE ROLE "{role}" LOGIN NOSUPERUSER NOCREATEDB NOCREATEROLE')
+    engine = make_engine(db_url)
+    try:
+        with engine.begin() as conn:  # as the superuser, who may grant on the tables it owns
+            grant(conn, dashboard=[names["dashboard"]], station=[names[s] for s in stations])
+        base = make_url(db_url)
+        yield {k: base.set(username=r, password=None).render_as_string(hide_password=False) for k, r in names.items()}
+    finally:
+        with engine.begin() as conn:
+            for role in names.values():
+                conn.execute(sa.text(f'DROP OWNED BY "{role}"'))  # its privileges in this database
+        engine.dispose()
+        with _connect() as conn:
+            for role in names.values():
+                conn.execute(f'DROP ROLE IF EXISTS "{role}"')

@@ -10,7 +10,8 @@ import pytest
 import sqlalchemy as sa
 
 from db.schema import runs
-from tests.db.pg import temp_database
+from db.store import RecordStore
+from tests.db.pg import login_roles, temp_database
 from tests.line.topology import Line, wait_until
 
 pytestmark = [pytest.mark.postgres, pytest.mark.slow, pytest.mark.timeout(900)]
@@ -19,15 +20,17 @@ pytestmark = [pytest.mark.postgres, pytest.mark.slow, pytest.mark.timeout(900)]
 @pytest.fixture
 def line(tmp_path):
     with temp_database("line") as url:
-        ln = Line(tmp_path, url)
-        try:
-            yield ln
-        finally:
-            ln.close()
-            keep = tmp_path.parent / "line-logs"  # the processes' logs survive the tmp dir's rotation
-            keep.mkdir(exist_ok=True)
-            for log in tmp_path.glob("*.log"):
-                shutil.copy(log, keep / f"{tmp_path.name}-{log.name}")
+        RecordStore(url).close()  # migrated by the owner (here the superuser) before the programs' roles get grants
+        with login_roles(url, ("st-a", "st-b")) as roles:  # the dashboard and each station: a role of their own
+            ln = Line(tmp_path, url, role_urls=roles)
+            try:
+                yield ln
+            finally:
+                ln.close()
+                keep = tmp_path.parent / "line-logs"  # the processes' logs survive the tmp dir's rotation
+                keep.mkdir(exist_ok=True)
+                for log in tmp_path.glob("*.log"):
+                    shutil.copy(log, keep / f"{tmp_path.name}-{log.name}")
 
 
 def central_runs(line: Line) -> dict[str, list[tuple[str, str, str]]]:

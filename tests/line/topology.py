@@ -31,8 +31,12 @@ def free_port() -> int:
 
 
 class Line:
-    def __init__(self, tmp: Path, pg_url: str, speed: float = 3.0) -> None:
+    """`role_urls`: the dashboard's and each station's own login role (tests.db.pg.login_roles), as a line
+    runs them; without, everyone logs in as `pg_url`'s user and the stations are told to allow it."""
+
+    def __init__(self, tmp: Path, pg_url: str, speed: float = 3.0, role_urls: dict[str, str] | None = None) -> None:
         self.tmp, self.pg_url, self.speed = tmp, pg_url, speed
+        self.role_urls = role_urls or {}
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.procs: dict[str, subprocess.Popen] = {}
@@ -56,7 +60,8 @@ class Line:
         return p
 
     def start_dashboard(self) -> None:
-        self._spawn("web", ["web", "--db", self.pg_url, "--port", str(self.port), "--offline-after", "3",
+        db = self.role_urls.get("dashboard", self.pg_url)
+        self._spawn("web", ["web", "--db", db, "--port", str(self.port), "--offline-after", "3",
                             "--recordings", str(self.tmp)])
         deadline = time.monotonic() + 30
         while True:
@@ -71,7 +76,8 @@ class Line:
         d = self.tmp / name
         d.mkdir(exist_ok=True)
         lines = ["[station]", f'name = "{name}"', f'data_dir = "{d}"', f'recipe = "{self.recipe}"',
-                 f'central = "{self.pg_url}"', f"speed = {self.speed}", "shutdown_grace_s = 60",
+                 f'central = "{self.role_urls.get(name, self.pg_url)}"', f"speed = {self.speed}",
+                 "shutdown_grace_s = 60", f"allow_privileged_db = {'false' if name in self.role_urls else 'true'}",
                  "[dashboard]", f'url = "{self.base}"', 'token_env = "STATION_TOKEN"', "heartbeat_s = 0.5"]
         for i in range(bays):
             lines += ["[[bay]]", f'name = "bay-{i + 1}"', f"sim = {{ units = {units}, seed = {seed + i} }}"]
