@@ -185,3 +185,13 @@ def test_station_serve_refuses_a_superuser_central_login_unless_told(line_db, tm
     allowed = load_config(cfg, {"station": {"allow_privileged_db": True}})
     writer = _open_writer(allowed, compile_recipe(allowed.station.recipe)[0])
     writer.close()
+
+
+def test_a_program_role_cannot_migrate_and_says_who_can(line_db):
+    from db.engine import SchemaError
+    from tests.db.pg import temp_database
+
+    with temp_database("records_unmigrated") as url:  # a database nobody has migrated yet
+        as_dashboard = make_url(url).set(username=make_url(line_db["dashboard"]).username, password=None)
+        with pytest.raises(SchemaError, match="station records migrate"):
+            RecordStore(as_dashboard.render_as_string(hide_password=False))
