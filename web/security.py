@@ -6,6 +6,7 @@ unsafe request made with the session must echo the CSRF value in `X-CSRF-Token`.
 
 from __future__ import annotations
 
+import contextlib
 import hmac
 import math
 import secrets
@@ -80,16 +81,24 @@ class Passwords:
 
 
 class LoginThrottle:
-    """At most `max_failures` failed logins per username in a sliding `window_s`; then the username is refused
-    (429) until the oldest failure leaves the window, even with the right password, so guessing gains nothing.
-    Keyed by username rather than address: the line's terminals share few addresses, and a guesser targets
-    accounts. The price is that someone can lock an account for a few minutes, which an admin can live with."""
+    """At most `max_failures` failed logins per username, and `max_per_address` per client address, in a sliding
+    `window_s`; past either, the login is refused (429) until the oldest failure leaves the window, even with
+    the right password, so guessing gains nothing. The per-address limit is higher: the line's terminals share
+    few addresses. Someone can still lock an account for a few minutes, which an admin can live with.
+
+    An attempt counts as a failure *before* its password is checked (`attempt`, atomic), and is taken back
+    when it succeeds (`succeeded`), so simultaneous guesses cannot all get through. A key at its limit is never
+    dropped to make room; when `max_keys` keys are tracked and none can go, a new key is refused (fail closed)."""
 
     def __init__(self, max_failures: int = 5, window_s: float = 300.0, clock=time.monotonic,
-                 max_keys: int = 10_000) -> None:
+                 max_keys: int = 10_000, max_per_address: int = 50) -> None:
         self.max_failures, self.window_s, self.clock, self.max_keys = max_failures, window_s, clock, max_keys
+        self.max_per_address = max_per_address
         self._failures: dict[str, deque[float]] = {}
         self._lock = threading.Lock()
+
+    def _limit(self, key: str) -> int:
+        return self.max_per_address if key.startswith("addr:") else self.max_failures
 
     def _recent(self, key: str, now: float) -> deque[float] | None:
         q = self._failures.get(key)
@@ -100,28 +109,67 @@ class LoginThrottle:
             return None
         return q
 
-    def retry_after(self, username: str) -> int | None:
-        """Seconds until `username` may try again, or None if it may try now."""
+    def _wait(self, q: deque[float] | None, limit: int, now: float) -> int | None:
+        if q is None or len(q) < limit:
+            return None
+        return max(1, math.ceil(q[-limit] + self.window_s - now))
+
+    def _make_room(self, now: float, needed: int) -> bool:
+        if len(self._failures) + needed <= self.max_keys:
+            return True
+        for k in list(self._failures):
+            self._recent(k, now)
+        for k in [k for k, q in self._failures.items() if len(q) < self._limit(k)]:  # oldest first
+            if len(self._failures) + needed <= self.max_keys:
+                break
+            del self._failures[k]
+        return len(self._failures) + needed <= self.max_keys
+
+    @staticmethod
+    def _keys(username: str, address: str | None) -> list[str]:
+        return [f"user:{username}"] + ([f"addr:{address}"] if address else [])
+
+    def attempt(self, username: str, address: str | None = None) -> tuple[int | None, float | None]:
+        """Before checking a password: (seconds to wait, None) when refused, else (None, ticket) with the attempt
+        already counted as a failure; pass the ticket to `succeeded` if the password was right."""
+        now = self.clock()
+        keys = self._keys(username, address)
+        with self._lock:
+            waits = [w for k in keys if (w := self._wait(self._recent(k, now), self._limit(k), now)) is not None]
+            if waits:
+                return max(waits), None
+            if not self._make_room(now, sum(1 for k in keys if k not in self._failures)):
+                return math.ceil(self.window_s), None  # flooded with locked names: refuse rather than forget
+            for k in keys:
+                self._failures.setdefault(k, deque()).append(now)
+        return None, now
+
+    def retry_after(self, username: str, address: str | None = None) -> int | None:
+        """Seconds until `username` (from `address`) may try again, or None if it may try now."""
         now = self.clock()
         with self._lock:
-            q = self._recent(username, now)
-            if q is None or len(q) < self.max_failures:
-                return None
-            return max(1, math.ceil(q[0] + self.window_s - now))
+            waits = [w for k in self._keys(username, address)
+                     if (w := self._wait(self._recent(k, now), self._limit(k), now)) is not None]
+        return max(waits) if waits else None
 
-    def failed(self, username: str) -> None:
+    def failed(self, username: str, address: str | None = None) -> None:
+        """Count a failure outside `attempt` (kept for callers that check first)."""
         now = self.clock()
         with self._lock:
-            if len(self._failures) >= self.max_keys:  # random names must not grow memory without bound
-                for k in list(self._failures):
-                    self._recent(k, now)
-                while len(self._failures) >= self.max_keys:
-                    del self._failures[next(iter(self._failures))]
-            self._failures.setdefault(username, deque()).append(now)
+            for k in self._keys(username, address):
+                if k in self._failures or self._make_room(now, 1):
+                    self._failures.setdefault(k, deque()).append(now)
 
-    def succeeded(self, username: str) -> None:
+    def succeeded(self, username: str, address: str | None = None, ticket: float | None = None) -> None:
+        """The password was right: the username's failures are cleared, and the address loses the attempt."""
         with self._lock:
-            self._failures.pop(username, None)
+            self._failures.pop(f"user:{username}", None)
+            q = self._failures.get(f"addr:{address}") if address else None
+            if q is not None and ticket is not None:
+                with contextlib.suppress(ValueError):
+                    q.remove(ticket)
+                if not q:
+                    del self._failures[f"addr:{address}"]
 
 
 class Sessions:

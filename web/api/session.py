@@ -42,19 +42,20 @@ class Problem(BaseModel):
 def login(body: Login, request: Request, response: Response) -> Me:
     st = request.app.state
     throttle = st.sessions.throttle
-    wait = throttle.retry_after(body.username)
+    address = request.client.host if request.client else None
+    # counted before the password is checked, atomically: simultaneous guesses cannot all get through
+    wait, ticket = throttle.attempt(body.username, address)
     if wait is not None:
-        raise HTTPException(429, f"too many failed logins for {body.username!r}: try again in {wait} s",
-                            headers={"Retry-After": str(wait)})
+        raise HTTPException(429, f"too many failed logins for {body.username!r} or from this address: try again "
+                                 f"in {wait} s", headers={"Retry-After": str(wait)})
     user = st.store.get_user(body.username)
     stored = user.get("password_hash") if user else None
     # a station account never holds a session: it reports with its token, and a person must not log in as it
     if (not st.passwords.verify(stored, body.password) or user is None or user.get("disabled_at")
             or user["role"] == "station"):
-        throttle.failed(body.username)
         # one answer for all three, so the login does not tell who exists or who is disabled
         raise HTTPException(401, "wrong username or password")
-    throttle.succeeded(body.username)
+    throttle.succeeded(body.username, address, ticket)
     token, s = st.sessions.create(user["username"], user["role"])
     secure = st.cfg.secure_cookies
     max_age = max(1, math.ceil(st.sessions.ttl_s))  # 0 would tell the browser to drop the cookie at once
