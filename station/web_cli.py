@@ -17,6 +17,9 @@ def add_web_parsers(sub) -> None:
                    help="a directory recordings may be served from (the stations' data dirs); repeatable")
     w.add_argument("--offline-after", type=float, default=3.0, help="seconds of silence before a station is offline")
     w.add_argument("--secure-cookies", action="store_true", help="behind TLS: cookies only over HTTPS")
+    w.add_argument("--max-body-mib", type=float, default=2.0, help="largest request body, MiB (413 beyond)")
+    w.add_argument("--max-batch-body-mib", type=float, default=8.0,
+                   help="largest batch submission (POST /api/v1/batches), MiB")
     w.set_defaults(func=web_command)
     from web.users_cli import add_users_parser
 
@@ -37,9 +40,17 @@ def web_command(args) -> int:
     except Exception as exc:
         print(f"station: cannot open the records store {url}: {exc}", file=sys.stderr)
         return 1
-    cfg = WebConfig(db_url=url, host=args.host, port=args.port, offline_after_s=args.offline_after,
-                    secure_cookies=args.secure_cookies,
-                    recordings_roots=[Path(p) for p in args.recordings] or [Path("var")])
+    from pydantic import ValidationError
+
+    try:
+        cfg = WebConfig(db_url=url, host=args.host, port=args.port, offline_after_s=args.offline_after,
+                        secure_cookies=args.secure_cookies, max_body_bytes=int(args.max_body_mib * 1024 * 1024),
+                        max_batch_body_bytes=int(args.max_batch_body_mib * 1024 * 1024),
+                        recordings_roots=[Path(p) for p in args.recordings] or [Path("var")])
+    except ValidationError as exc:
+        store.close()
+        print(f"station web: {exc.errors()[0]['loc'][0]}: {exc.errors()[0]['msg']}", file=sys.stderr)
+        return 2
     app = create_app(cfg, store)
     try:
         uvicorn.run(app, host=args.host, port=args.port, log_level="warning")

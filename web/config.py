@@ -16,3 +16,6 @@ class WebConfig(BaseModel):
     offline_after_s: float = Field(3.0, gt=0)  # a station silent this long shows offline
     # where recordings may be served from: the stations' data directories (a shared volume on a line)
     recordings_roots: list[Path] = Field(default_factory=lambda: [Path("var")])
+    # request bodies: anything larger is refused (413) before it is parsed; batch submissions have their own
+    max_body_bytes: int = Field(2 * 1024 * 1024, ge=1024)
+    max_batch_body_bytes: int = Field(8 * 1024 * 1024, ge=1024)
