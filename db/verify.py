@@ -4,8 +4,9 @@ that is not as written.
 For each row: is its stored hash the hash of its content (else *altered*), is it chained to the row before it
 (else *reordered* if the row it was chained to is elsewhere in the table, *missing* if the sequence has a
 gap, or *altered* if the predecessor was re-hashed)? Then the dispositions are compared with the audit
-events that recorded them, and an exported head (`seq:hash`) is checked to still be in the chain, which is
-what catches rows removed from the end or a chain rewritten from some point on.
+events that recorded them, both ways (a row differing from its event, an event whose row is gone), and an
+exported head (`seq:hash`) is checked to still be in the chain, which is what catches rows removed from the
+end or a chain rewritten from some point on.
 """
 
 from __future__ import annotations
@@ -166,7 +167,20 @@ def _walk(conn: Connection, res: VerifyResult, hashes: dict[int, str]) -> None:
 
 
 def _check_dispositions(conn: Connection, res: VerifyResult) -> None:
+    """Both ways: every disposition row matches the audit event that recorded it, and every `disposition.*`
+    event (in the chain) still has its row (a deleted scrap or override would otherwise pass)."""
     from db.store import disposition_content
+
+    orphan = conn.execute(
+        sa.select(audit_events.c.seq, audit_events.c.event_id, audit_events.c.action)
+        .join(dispositions, dispositions.c.audit_event_id == audit_events.c.event_id, isouter=True)
+        .where(audit_events.c.action.startswith("disposition."), dispositions.c.disposition_id.is_(None))
+        .order_by(audit_events.c.seq).limit(1)
+    ).first()
+    if orphan is not None:
+        res.problem = Problem("missing", "dispositions", orphan.seq, str(orphan.event_id),
+                              f"the audit event {orphan.action} has no disposition row: it was deleted")
+        return
 
     q = sa.select(dispositions, audit_events.c.after, audit_events.c.seq).join(
         audit_events, audit_events.c.event_id == dispositions.c.audit_event_id, isouter=True

@@ -159,6 +159,15 @@ def test_verify_finds_an_edited_disposition(filled):
     assert (p.kind, p.table) == ("altered", "dispositions")
 
 
+def test_verify_finds_a_deleted_disposition(filled):
+    store, _ = filled
+    drop_triggers(store)
+    raw(store, "DELETE FROM dispositions")  # the override is gone; its audit event (seq 7) is not
+    p = problem(store)
+    assert (p.kind, p.table, p.seq) == ("missing", "dispositions", 7)
+    assert "disposition.override" in p.detail
+
+
 def test_cli_verify_exit_code_head_file_and_message(filled, tmp_path):
     store, ids = filled
     url = store.url.render_as_string(hide_password=False)
