@@ -43,10 +43,12 @@ def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = No
 
     include_all(app)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    from web.headers import SecurityHeaders
     from web.limits import BodyLimit
 
     app.add_middleware(BodyLimit, default_bytes=cfg.max_body_bytes,
                        per_path={"/api/v1/batches": cfg.max_batch_body_bytes})
+    app.add_middleware(SecurityHeaders)
     return app
 
 

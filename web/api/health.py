@@ -1,12 +1,15 @@
-"""`/healthz` for monitoring: the process answers and the records store can be read."""
+"""`/healthz` for monitoring: the process answers and the records store can be read. No login is needed, so it
+says no more than that: no exception text, no database details (the log has them)."""
 
 from __future__ import annotations
 
+import logging
 import time
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
+log = logging.getLogger(__name__)
 router = APIRouter(tags=["health"])
 _STARTED = time.time()
 
@@ -15,11 +18,10 @@ _STARTED = time.time()
 def healthz(request: Request) -> JSONResponse:
     store = request.app.state.store
     try:
-        head = store.chain_head()
-        db = {"ok": True, "dialect": store.dialect, "chain_seq": head.seq if head else 0}
-    except Exception as exc:  # a health probe reports, it does not raise
-        db = {"ok": False, "error": f"{type(exc).__name__}: {exc}"[:300]}
-    hub = request.app.state.hub
-    body = {"ok": db["ok"], "uptime_s": round(time.time() - _STARTED, 1), "db": db,
-            "stations": hub.station_count() if hasattr(hub, "station_count") else None}
+        store.chain_head()
+        db = {"ok": True}
+    except Exception:  # a health probe reports, it does not raise
+        log.exception("healthz: the records store does not answer")
+        db = {"ok": False, "error": "the records store does not answer (the dashboard's log says why)"}
+    body = {"ok": db["ok"], "uptime_s": round(time.time() - _STARTED, 1), "db": db}
     return JSONResponse(body, status_code=200 if db["ok"] else 503)
