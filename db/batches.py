@@ -9,6 +9,7 @@ be tested (malformed, retest limit) or keeps failing to start; cancelled by a us
 from __future__ import annotations
 
 import uuid
+from collections import Counter
 from datetime import UTC, datetime, timedelta
 
 import sqlalchemy as sa
@@ -47,7 +48,7 @@ class BatchQueue:
                 bad.append(str(exc))
         if bad:
             raise BatchError("; ".join(bad[:5]) + (f" (and {len(bad) - 5} more)" if len(bad) > 5 else ""))
-        dupes = sorted({s for s in serials if serials.count(s) > 1})
+        dupes = sorted(s for s, n in Counter(serials).items() if n > 1)  # linear: 10,000 serials cost ms
         if dupes:
             raise BatchError(f"serial numbers repeated in the batch: {', '.join(dupes[:10])}")
         batch_id, now = uuid.uuid4(), _now()

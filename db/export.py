@@ -40,14 +40,18 @@ def _filters_json(f: RunFilter) -> dict:
     return {k: (v.isoformat() if hasattr(v, "isoformat") else v) for k, v in vars(f).items() if v is not None}
 
 
-def export_json(conn: Connection, f: RunFilter, out: TextIO, head: dict | None = None) -> int:
-    """Write {"exported_at", "filters", "chain_head", "runs": [complete records]}; returns the run count."""
+def export_json(conn: Connection, f: RunFilter, out: TextIO, head: dict | None = None, with_audit: bool = True) -> int:
+    """Write {"exported_at", "filters", "chain_head", "runs": [complete records]}; returns the run count.
+    `with_audit=False` leaves out each run's audit events (for readers without `audit.read`)."""
     preamble = {"exported_at": chain.ts(utcnow()), "filters": _filters_json(f), "chain_head": head}
     out.write(json.dumps(preamble)[:-1] + ', "runs": [')
     n = 0
     for r in _rows(conn, f):
         out.write(",\n" if n else "\n")
-        out.write(json.dumps(complete_record(conn, r), sort_keys=True))
+        rec = complete_record(conn, r)
+        if not with_audit:
+            rec.pop("audit", None)
+        out.write(json.dumps(rec, sort_keys=True))
         n += 1
     out.write("\n]}\n")
     return n

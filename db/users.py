@@ -92,7 +92,18 @@ class UsersMixin:
         return self._change_user(username, actor, "user.role", {"role": role}, {"role": role})
 
     def set_password_hash(self, username: str, password_hash: str, actor: str) -> dict:
-        return self._change_user(username, actor, "user.password", {"password_hash": password_hash}, {})
+        """A new password also revokes the user's API tokens: a reset usually means the old credentials leaked."""
+        user = self._change_user(username, actor, "user.password", {"password_hash": password_hash}, {})
+        now = self.clock()
+        with self.write_engine.begin() as conn:
+            live = conn.execute(sa.select(api_tokens.c.token_sha256, api_tokens.c.label).where(
+                api_tokens.c.username == username, api_tokens.c.revoked_at.is_(None))).all()
+            for row in live:
+                conn.execute(api_tokens.update().where(api_tokens.c.token_sha256 == row.token_sha256)
+                             .values(revoked_at=now))
+                after = {"label": row.label, "token_sha256_prefix": row.token_sha256[:12], "why": "password reset"}
+                append.append_audit(conn, now, actor, "token.revoke", "users", username, None, after)
+        return user
 
     def disable_user(self, username: str, actor: str) -> dict:
         now = self.clock()

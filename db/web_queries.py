@@ -33,8 +33,11 @@ def _prefix_clause(col, prefix: str):
     """`col LIKE prefix%` plus a range on the same column, so both engines can use the serial index (a bare
     LIKE is not indexable on PostgreSQL without a pattern-ops index); the LIKE keeps the answer exact."""
     escaped = prefix.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
+    like = col.like(escaped + "%", escape="\\")
+    if ord(prefix[-1]) >= 0x10FFFF:  # no character after it: the LIKE alone (U+10FFFF was a 500)
+        return sa.and_(col >= prefix, like)
     upper = prefix[:-1] + chr(ord(prefix[-1]) + 1)
-    return sa.and_(col >= prefix, col < upper, col.like(escaped + "%", escape="\\"))
+    return sa.and_(col >= prefix, col < upper, like)
 
 
 @dataclass(frozen=True)

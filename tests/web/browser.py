@@ -53,3 +53,16 @@ def post_disposition_from_page(page, run_id: str, kind: str = "scrap",
             headers: {"Content-Type": "application/json", "X-CSRF-Token": csrfToken()},
             body: JSON.stringify({kind, justification})});
         return r.status; }""", [run_id, kind, justification])
+
+
+def wait_js(page, expression: str, timeout: float = 30_000) -> None:
+    """`page.wait_for_function`, for pages with a content security policy: Playwright's polling predicate is
+    an eval() the pages' CSP (no 'unsafe-eval', web/headers.py) refuses, while page.evaluate is not subject to
+    it. Polls `expression` until it is truthy; timeout in milliseconds, like Playwright's."""
+    import time
+
+    deadline = time.monotonic() + timeout / 1000
+    while not page.evaluate(f"!!({expression})"):  # a boolean: an element itself would not serialise
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"waited {timeout / 1000:g} s for {expression}")
+        time.sleep(0.05)

@@ -24,7 +24,7 @@ import sqlalchemy as sa
 
 from db.schema import dispositions, runs
 from tests.service.helpers import fast_recipe, wait_until
-from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted
+from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted, wait_js
 from tests.web.live import FAST_PASSWORDS, password_of, seed_users, serve, station_token
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
@@ -264,12 +264,12 @@ def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots)
     page.locator("#bay-state [data-state=running]").wait_for(timeout=20_000)
     assert line.engine_bay().operator == "olga"  # the operator's name came from the login
     # live progress: the step label changes again and again, and the bar moves
-    page.wait_for_function("window.__steps.filter(t => t.startsWith('Step ')).length >= 3", timeout=30_000)
+    wait_js(page, "window.__steps.filter(t => t.startsWith('Step ')).length >= 3", timeout=30_000)
     pct1 = int(page.locator("#pct").inner_text().split()[0])
-    page.wait_for_function(f"parseInt(document.getElementById('pct').textContent) > {pct1}", timeout=30_000)
+    wait_js(page, f"parseInt(document.getElementById('pct').textContent) > {pct1}", timeout=30_000)
     page.locator("#result-1 >> text=testing").wait_for()
     # the big screen follows the same run
-    line_page.wait_for_function("parseInt(document.querySelector('#bay-st-e2e-bay-1 .pct').textContent) >= 25",
+    wait_js(line_page, "parseInt(document.querySelector('#bay-st-e2e-bay-1 .pct').textContent) >= 25",
                                 timeout=30_000)
     assert line_page.locator("#bay-st-e2e-bay-1").get_attribute("data-state") == "running"
     line_page.screenshot(path=str(shots / "line.png"), full_page=True)
@@ -347,7 +347,7 @@ def test_quality_appends_a_disposition_and_sees_it_in_the_history(browser, line,
     form.locator("select[name=kind]").select_option("retest")
     form.locator("textarea[name=justification]").fill("gyro bias out of range on slot 4: retest after reseating")
     form.locator("button[type=submit]").click()
-    page.wait_for_function("document.querySelector(\"details.attempt[data-attempt='1'] table.dispositions\")")
+    wait_js(page, "document.querySelector(\"details.attempt[data-attempt='1'] table.dispositions\")")
     table = page.locator("details.attempt[data-attempt='1'] table.dispositions").inner_text()
     assert "retest after reseating" in table and "quinn" in table and "retest" in table
     assert "1 disposition" in page.locator("#status").inner_text()
@@ -357,7 +357,7 @@ def test_quality_appends_a_disposition_and_sees_it_in_the_history(browser, line,
 
 def test_admin_page_lists_the_users(browser, line, shots):
     ctx, page = login(browser, line.base, "ada", "/admin")
-    page.wait_for_function("document.querySelectorAll('#users tbody tr').length >= 4")
+    wait_js(page, "document.querySelectorAll('#users tbody tr').length >= 4")
     text = page.locator("#users").inner_text()
     for name in ("olga", "tess", "quinn", "ada"):
         assert name in text

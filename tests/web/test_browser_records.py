@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from tests.web import records_data as rd
-from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted
+from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted, wait_js
 from tests.web.live import password_of
 from tests.web.records_data import FAIL_CODE, FAILING
 
@@ -45,7 +45,7 @@ def test_quality_finds_a_unit_downloads_its_recording_and_disposes(browser, reco
     # a prefix lists runs; a scanned serial (Enter at its end) opens the unit
     page.fill("#serial", "NTA007")
     page.press("#serial", "Enter")
-    page.wait_for_function("document.querySelectorAll('#rows tr.clickable').length === 6")
+    wait_js(page, "document.querySelectorAll('#rows tr.clickable').length === 6")
     assert page.locator("#rows tr.failing").count() == 3
     page.fill("#serial", FAILING)
     page.press("#serial", "Enter")
@@ -77,7 +77,7 @@ def test_quality_finds_a_unit_downloads_its_recording_and_disposes(browser, reco
     form.locator("select[name=new_outcome]").select_option("PASS")
     form.locator("textarea[name=justification]").fill("bench re-test: gyro bias 1.1 deg/s, fixture cable was loose")
     form.locator("button[type=submit]").click()
-    page.wait_for_function("document.querySelector(\"details.attempt[data-attempt='1'] table.dispositions\") !== null")
+    wait_js(page, "document.querySelector(\"details.attempt[data-attempt='1'] table.dispositions\") !== null")
     first = page.locator("details.attempt[data-attempt='1']")
     assert "recorded FAIL" in first.locator("summary").inner_text()
     assert "fixture cable was loose" in first.locator("table.dispositions").inner_text()
@@ -111,7 +111,7 @@ def test_screenshots_of_the_records_pages(browser, records_dashboard, records_da
     out = _shots_dir(tmp_path)
     base = records_dashboard[0]
     ctx, page = _login(browser, base, "quinn", "/records")
-    page.wait_for_function("document.querySelectorAll('#rows tr.clickable').length === 6")
+    wait_js(page, "document.querySelectorAll('#rows tr.clickable').length === 6")
     page.screenshot(path=str(out / "records.png"), full_page=True)
     page.goto(f"{base}/units/{FAILING}")
     page.locator("details.attempt[data-attempt='2'] .plots svg.chart").first.wait_for()
@@ -125,7 +125,7 @@ def test_screenshots_of_the_records_pages(browser, records_dashboard, records_da
     page.goto(f"{base}/quality")
     page.locator("#control svg.chart").wait_for()
     page.locator("#pareto svg.chart").wait_for()
-    page.wait_for_function("document.querySelectorAll('#cpk tbody tr').length > 10")
+    wait_js(page, "document.querySelectorAll('#cpk tbody tr').length > 10")
     page.screenshot(path=str(out / "quality.png"), full_page=True)
     for name in ("records", "unit", "run", "quality"):
         assert (out / f"{name}.png").stat().st_size > 10_000

@@ -13,6 +13,7 @@ from fastapi.responses import StreamingResponse
 from db import export as db_export
 from db.models import RunOutcome
 from web.api.records import Name64, Reader, SerialPrefix, Since, Until, run_filter
+from web.permissions import allowed
 
 router = APIRouter(prefix="/api/v1", tags=["records"])
 
@@ -111,6 +112,7 @@ def export_json(request: Request, p: Reader, serial: SerialPrefix = None,
     store = request.app.state.store
     head = store.chain_head()
     head_d = None if head is None else {"seq": head.seq, "row_hash": head.row_hash}
-    body = _streamed(store, lambda conn, out: db_export.export_json(conn, f, out, head=head_d))
+    audit = allowed(p.role, "audit.read")  # the audit trail is for auditors, as on the unit page
+    body = _streamed(store, lambda conn, out: db_export.export_json(conn, f, out, head=head_d, with_audit=audit))
     return StreamingResponse(body, media_type="application/json",
                              headers={"Content-Disposition": f'attachment; filename="{_export_name("json")}"'})
