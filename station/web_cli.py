@@ -20,6 +20,7 @@ def add_web_parsers(sub) -> None:
     w.add_argument("--max-body-mib", type=float, default=2.0, help="largest request body, MiB (413 beyond)")
     w.add_argument("--max-batch-body-mib", type=float, default=8.0,
                    help="largest batch submission (POST /api/v1/batches), MiB")
+    w.add_argument("--public-api-docs", action="store_true", help="serve /openapi.json and /api/docs without login")
     w.set_defaults(func=web_command)
     from web.users_cli import add_users_parser
 
@@ -46,6 +47,7 @@ def web_command(args) -> int:
         cfg = WebConfig(db_url=url, host=args.host, port=args.port, offline_after_s=args.offline_after,
                         secure_cookies=args.secure_cookies, max_body_bytes=int(args.max_body_mib * 1024 * 1024),
                         max_batch_body_bytes=int(args.max_batch_body_mib * 1024 * 1024),
+                        public_api_docs=args.public_api_docs,
                         recordings_roots=[Path(p) for p in args.recordings] or [Path("var")])
     except ValidationError as exc:
         store.close()

@@ -21,8 +21,8 @@ STATIC = Path(__file__).parent / "static"
 def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = None) -> FastAPI:
     from web.hub import LineHub
 
-    app = FastAPI(title="NT-ARS calibration line", version="1", openapi_url="/openapi.json",
-                  docs_url="/api/docs", redoc_url=None,
+    # /openapi.json and /api/docs are web/api_docs.py's: behind a login unless cfg.public_api_docs
+    app = FastAPI(title="NT-ARS calibration line", version="1", openapi_url=None, docs_url=None, redoc_url=None,
                   description="Line status, runs, batches, records, analytics and users of the NT-ARS "
                               "end-of-line calibration line. Browsers use a session cookie plus the "
                               "X-CSRF-Token header; automation uses `Authorization: Bearer <token>`.")
@@ -42,6 +42,9 @@ def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = No
     from web.routes import include_all
 
     include_all(app)
+    from web import api_docs
+
+    api_docs.mount(app, public=cfg.public_api_docs)
     app.add_exception_handler(RequestValidationError, _validation_error)
     from web.headers import SecurityHeaders
     from web.limits import BodyLimit

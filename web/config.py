@@ -19,3 +19,4 @@ class WebConfig(BaseModel):
     # request bodies: anything larger is refused (413) before it is parsed; batch submissions have their own
     max_body_bytes: int = Field(2 * 1024 * 1024, ge=1024)
     max_batch_body_bytes: int = Field(8 * 1024 * 1024, ge=1024)
+    public_api_docs: bool = False  # /openapi.json and /api/docs without a login

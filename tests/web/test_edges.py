@@ -3,8 +3,11 @@ Unicode character is an answer, not a 500."""
 
 from __future__ import annotations
 
+import httpx
+
 from tests.db.helpers import make_record
 from tests.web.conftest import bearer, login
+from tests.web.live import live_dashboard
 
 
 def test_a_password_reset_revokes_the_users_tokens(dashboard):
@@ -43,3 +46,14 @@ def test_the_json_export_carries_audit_events_only_for_auditors(dashboard):
         got[user] = runs[0].get("audit")
     assert got["olga"] is None and got["tess"] is None  # no audit.read
     assert [a["action"] for a in got["quinn"]] == ["disposition.scrap"]
+
+
+def test_the_api_description_needs_a_login_unless_public(dashboard, web_store):
+    base, _ = dashboard
+    for path in ("/openapi.json", "/api/docs"):
+        assert httpx.get(f"{base}{path}").status_code == 401, path
+    olga = login(base, "olga")
+    assert olga.get("/openapi.json").json()["info"]["title"] == "NT-ARS calibration line"
+    assert "swagger" in olga.get("/api/docs").text.lower()
+    with live_dashboard(web_store, public_api_docs=True) as (public, _):
+        assert httpx.get(f"{public}/openapi.json").status_code == 200

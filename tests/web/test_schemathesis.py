@@ -95,8 +95,9 @@ def test_api_conforms_and_never_fails(case, live_api):
 
 def test_the_spec_is_the_live_one(live_api):
     """The fuzzing test above is only as good as the spec: if it listed nothing, nothing would be tested."""
-    base, _, _ = live_api
-    assert httpx.get(f"{base}/openapi.json").json() == SPEC
+    base, token, _ = live_api
+    assert httpx.get(f"{base}/openapi.json").status_code == 401  # not without a login
+    assert httpx.get(f"{base}/openapi.json", headers={"Authorization": f"Bearer {token}"}).json() == SPEC
     paths = SPEC["paths"]
     assert "/api/v1/users" in paths and "/api/v1/tokens/{token_id}" in paths
     assert all("password_hash" not in str(v) for v in paths.values())
