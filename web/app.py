@@ -21,8 +21,8 @@ STATIC = Path(__file__).parent / "static"
 def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = None) -> FastAPI:
     from web.hub import LineHub
 
-    app = FastAPI(title="NT-ARS calibration line", version="1", openapi_url="/openapi.json",
-                  docs_url="/api/docs", redoc_url=None,
+    # /openapi.json and /api/docs are web/api_docs.py's: behind a login unless cfg.public_api_docs
+    app = FastAPI(title="NT-ARS calibration line", version="1", openapi_url=None, docs_url=None, redoc_url=None,
                   description="Line status, runs, batches, records, analytics and users of the NT-ARS "
                               "end-of-line calibration line. Browsers use a session cookie plus the "
                               "X-CSRF-Token header; automation uses `Authorization: Bearer <token>`.")
@@ -31,16 +31,27 @@ def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = No
     app.state.hub = hub or LineHub(offline_after_s=cfg.offline_after_s)
     from db.batches import BatchQueue
     from web.batches import BatchDispatcher
+    from web.refusals import Refusals
 
+    app.state.refusals = Refusals(store)
     app.state.batches = BatchQueue(store)
     if hasattr(app.state.hub, "dispatchers"):
-        app.state.hub.dispatchers.append(BatchDispatcher(app.state.batches))
+        app.state.hub.dispatchers.append(BatchDispatcher(app.state.batches, refusals=app.state.refusals))
     app.state.sessions = Sessions(cfg.session_ttl_s)
     app.state.passwords = passwords or Passwords()
     from web.routes import include_all
 
     include_all(app)
+    from web import api_docs
+
+    api_docs.mount(app, public=cfg.public_api_docs)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    from web.headers import SecurityHeaders
+    from web.limits import BodyLimit
+
+    app.add_middleware(BodyLimit, default_bytes=cfg.max_body_bytes,
+                       per_path={"/api/v1/batches": cfg.max_batch_body_bytes})
+    app.add_middleware(SecurityHeaders)
     return app
 
 
