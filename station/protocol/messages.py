@@ -378,26 +378,40 @@ def encode_sample_frames(first_tick: int, tick_step: int, content: int, per_fram
     """Whole SAMPLES frames for consecutive records, `per_frame` each, built in one numpy pass: the same bytes
     as `encode_frame(Event.SAMPLES, 0, SampleBlock(...).pack())` per frame. `records` is (n, itemsize) uint8,
     n a multiple of per_frame; the first record's tick is `first_tick`, the next ones follow by `tick_step`."""
+    return encode_sample_frames_many([first_tick], tick_step, content, per_frame, [records])[0]
+
+
+def encode_sample_frames_many(first_ticks: list[int], tick_step: int, content: int, per_frame: int,
+                              records: list[np.ndarray]) -> list[list[bytes]]:
+    """`encode_sample_frames` for several streams of one layout (a plate's units) in one numpy pass: stream i
+    starts at first_ticks[i] with records[i]; whole frames only, as there."""
     from station.protocol.framing import SYNC
 
     size = sample_dtype(content).itemsize
-    k = len(records) // per_frame
+    ks = [len(r) // per_frame for r in records]
+    k = sum(ks)
     if k == 0:
-        return []
+        return [[] for _ in records]
     length = SAMPLES_HEADER.size + per_frame * size
     total = length + 8
     f = np.empty((k, total), dtype=np.uint8)
     f[:, 0:2] = np.frombuffer(SYNC, dtype=np.uint8)
     f[:, 2:6] = np.frombuffer(struct.pack("<HBB", length, Event.SAMPLES, 0), dtype=np.uint8)
-    firsts = (first_tick + tick_step * per_frame * np.arange(k, dtype=np.int64)) & 0xFFFFFFFF
+    firsts = np.concatenate([t + tick_step * per_frame * np.arange(n, dtype=np.int64)
+                             for t, n in zip(first_ticks, ks, strict=True)]) & 0xFFFFFFFF
     f[:, 6:10] = firsts.astype("<u4").view(np.uint8).reshape(k, 4)
     f[:, 10:13] = (tick_step, per_frame, content)
-    f[:, 13 : total - 2] = records[: k * per_frame].reshape(k, per_frame * size)
+    body = [r[: n * per_frame].reshape(n, per_frame * size) for r, n in zip(records, ks, strict=True) if n]
+    f[:, 13 : total - 2] = body[0] if len(body) == 1 else np.concatenate(body)
     mv = memoryview(f).cast("B")
     crcs = [binascii.crc_hqx(mv[i * total + 2 : (i + 1) * total - 2], 0xFFFF) for i in range(k)]
     f[:, total - 2 :] = np.array(crcs, dtype="<u2").view(np.uint8).reshape(k, 2)
     wire = f.tobytes()
-    return [wire[i * total : (i + 1) * total] for i in range(k)]
+    out, i = [], 0
+    for n in ks:
+        out.append([wire[j * total : (j + 1) * total] for j in range(i, i + n)])
+        i += n
+    return out
 
 
 def pack_u32(value: int) -> bytes:
