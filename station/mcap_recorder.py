@@ -7,7 +7,7 @@ and the reader that rebuilds a unit's recording share one definition. See docs/r
 from __future__ import annotations
 
 import asyncio
-import base64
+import binascii
 import hashlib
 import json
 import logging
@@ -22,6 +22,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from station.engine.documents import Descriptor, Document, EventPage, Start, Stop, Subscription, new_uid
+from station.mcap_fast import add_messages
 from station.protocol.messages import CAL_FIELDS, TICK_HZ, Content, sample_dtype
 
 log = logging.getLogger(__name__)
@@ -135,6 +136,7 @@ class McapRecorder:
         self.sample_blocks = sample_blocks
         self.plot_every = plot_every
         self._plots: dict[str, tuple[int, str]] = {}
+        self._block_heads: dict[tuple, tuple[str, list[str]]] = {}
         self.error: BaseException | None = None
         self.messages = 0
         self.sha256: str | None = None
@@ -250,15 +252,12 @@ class McapRecorder:
         n = len(times)
         ns = (self._t0_ns + np.round(times * 1e9).astype(np.int64)).tolist()  # int addition: float64 loses ns
         self._end_ns = max(self._end_ns, max(ns, default=0))
-        cols = _numeric_columns(p, d, n) if how is not None and np.all(np.isfinite(times)) else None
+        cols = _numeric_columns(p, d, n) if how is not None and np.isfinite(times).all() else None
         add = self._w.add_message
         if how == "block":
             if cols is not None:
                 # columns as base64 of their little-endian bytes: lossless, and 20x cheaper than number text
-                arrays = dict(zip(("t", *keys), (times, *cols), strict=True))
-                data = json.dumps({"encoding": BLOCK_ENCODING, "dtypes": {k: a.dtype.str for k, a in arrays.items()},
-                                   **{k: base64.b64encode(np.ascontiguousarray(a).tobytes()).decode()
-                                      for k, a in arrays.items()}}).encode()
+                data = self._block_json(("t", *keys), (times, *cols))
             else:
                 obj = {"t": times.tolist(), **{k: _column(p.data.get(k, [])) for k in keys}}
                 data = json.dumps(_plain(obj), allow_nan=False).encode()
@@ -270,8 +269,8 @@ class McapRecorder:
             return
         if cols is not None:
             tmpl = how % tuple(_fmt(c) for c in cols)
-            for t_ns, row in zip(ns, zip(times.tolist(), *(c.tolist() for c in cols), strict=True), strict=True):
-                add(cid, t_ns, (tmpl % row).encode(), t_ns)
+            rows = zip(times.tolist(), *(c.tolist() for c in cols), strict=True)
+            add_messages(self._w, cid, ns, [(tmpl % row).encode() for row in rows])
         else:
             slow = [_column(p.data[k]) if k in p.data else [None] * n for k in keys]
             for i, t_ns in enumerate(ns):
@@ -280,6 +279,19 @@ class McapRecorder:
         self.messages += n
 
 
+    def _block_json(self, keys: tuple[str, ...], arrays: tuple[np.ndarray, ...]) -> bytes:
+        """json.dumps({"encoding", "dtypes", key: base64 of the column, ...}), the same bytes, assembled from a
+        head cached per layout (base64 text needs no JSON escaping)."""
+        layout = (keys, tuple(a.dtype.str for a in arrays))
+        if (head := self._block_heads.get(layout)) is None:
+            head = self._block_heads[layout] = (
+                json.dumps({"encoding": BLOCK_ENCODING, "dtypes": dict(zip(*layout, strict=True))})[:-1],
+                [f", {json.dumps(k)}: " for k in keys])
+        start, names = head
+        b64 = [binascii.b2a_base64(np.ascontiguousarray(a).tobytes(), newline=False) for a in arrays]
+        return b"".join([start.encode(), *(n.encode() + b'"' + v + b'"' for n, v in zip(names, b64, strict=True)),
+                         b"}"])
+
     def _plot(self, uid: str, ns: list[int], times: np.ndarray, cols: list[np.ndarray]) -> None:
         pid, template = self._plots[uid]
         ticks = cols[0]  # the samples' first key is their tick
@@ -287,9 +299,8 @@ class McapRecorder:
         if not len(keep):
             return
         tmpl = template % tuple(_fmt(c) for c in cols)
-        sel = [c[keep].tolist() for c in cols]
-        for i, row in zip(keep.tolist(), zip(times[keep].tolist(), *sel, strict=True), strict=True):
-            self._w.add_message(pid, ns[i], (tmpl % row).encode(), ns[i])
+        rows = zip(times[keep].tolist(), *(c[keep].tolist() for c in cols), strict=True)
+        add_messages(self._w, pid, [ns[i] for i in keep.tolist()], [(tmpl % row).encode() for row in rows])
         self.messages += len(keep)
 
 
@@ -310,7 +321,7 @@ def _numeric_columns(p: EventPage, d: Descriptor, n: int) -> list[np.ndarray] | 
         if k not in p.data:
             return None
         a = np.asarray(p.data[k])
-        if a.shape != (n,) or a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.all(np.isfinite(a))):
+        if a.shape != (n,) or a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.isfinite(a).all()):
             return None
         cols.append(a.astype(spec["numpy"]) if "numpy" in spec else a)
     return cols
