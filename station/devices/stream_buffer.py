@@ -32,6 +32,21 @@ def _with_ticks(ticks: np.ndarray, recs: np.ndarray, content: int) -> np.ndarray
     return rec
 
 
+def concat_records(chunks: list[np.ndarray]) -> np.ndarray:
+    """np.concatenate of structured arrays, the same result; arrays of one dtype are joined as bytes, because
+    numpy promotes structured dtypes field by field, in Python, for every array it joins (a run's stream is
+    thousands of 20 ms chunks)."""
+    if len(chunks) == 1:
+        return chunks[0]
+    dt = chunks[0].dtype
+    if dt.names is None or any(c.dtype != dt or c.ndim != 1 for c in chunks):
+        return np.concatenate(chunks)
+    out = np.empty(sum(len(c) for c in chunks), dtype=dt)
+    if len(out):
+        np.concatenate([np.ascontiguousarray(c).view(np.uint8) for c in chunks], out=out.view(np.uint8))
+    return out
+
+
 class StreamBuffer:
     """Decoded SAMPLES blocks, oldest first, at most `max_seconds` of records at the unit's full 500 Hz.
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from station.devices.stream_buffer import concat_records
 from station.results import Measurement, Outcome, Parameter
 
 
@@ -55,5 +56,5 @@ class UnitSlot:
         if not self.chunks:
             return np.zeros(0)
         if len(self.chunks) > 1:
-            self.chunks = [np.concatenate(self.chunks)]
+            self.chunks = [concat_records(self.chunks)]
         return self.chunks[0]

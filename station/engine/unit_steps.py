@@ -19,6 +19,7 @@ from station import mcap_recorder as layout
 from station.analysis import FACE_PHASES
 from station.clock import deadline_passed, hold
 from station.devices.gimbal_profile import GimbalLatched
+from station.devices.stream_buffer import concat_records
 from station.devices.unit import UnitError, UnitPortInUse, UnitTimeout
 from station.engine import documents as docs
 from station.engine.control import RunInterrupted
@@ -465,7 +466,7 @@ class UnitSteps:
         held = self._held_samples.pop(slot.slot, None)
         if not held:
             return
-        samples = held[0] if len(held) == 1 else np.concatenate(held)
+        samples = concat_records(held)
         t = samples["tick"] / TICK_HZ + slot.tick_offset
         data = {name: samples[name] for name in samples.dtype.names}  # arrays: the recorder takes columns
         self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/samples", t, data))
