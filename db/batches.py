@@ -4,7 +4,8 @@ plate at a time, follow each unit to its record.
 States: queued -> assigned (a start command was sent to a bay) -> done (its record exists), or back to
 queued when the bay refused the plate, the command was never acknowledged, or the attempt ended for a
 reason that is not the unit's (ERROR, ABORTED, INTERRUPTED) and tries remain; refused when a serial cannot
-be tested (malformed, retest limit) or keeps failing to start; cancelled by a user."""
+be tested (malformed, retest limit) or keeps failing to start; cancelled by a user. A unit a person aborted
+is done (ABORTED) and goes back only when someone re-queues it (`requeue_aborted`)."""
 
 from __future__ import annotations
 
@@ -86,12 +87,18 @@ class BatchQueue:
                 return
             self._release(conn, batch_items.c.command_id == command_id, f"the bay refused the plate: {message}")
 
-    def finish(self, command_id: str | None, serial: str, outcome: str, run_id: str | None) -> None:
+    def finish(self, command_id: str | None, serial: str, outcome: str, run_id: str | None,
+               requeue: bool = True) -> None:
+        """`requeue=False` for a unit a person aborted: it is done, not retried behind her back."""
         cond = [batch_items.c.serial == serial, batch_items.c.state == "assigned"]
         if command_id:
             cond.append(batch_items.c.command_id == command_id)
         with self.store.write_engine.begin() as conn:
-            if outcome in STATION_FAULTS:
+            if outcome in STATION_FAULTS and not requeue:
+                conn.execute(batch_items.update().where(*cond).values(
+                    state="done", outcome=outcome, run_id=run_id, finished_at=_now(),
+                    message="aborted by the operator: re-queue it to test it again"))
+            elif outcome in STATION_FAULTS:
                 self._release(conn, sa.and_(*cond), f"attempt ended {outcome} (not the unit's fault)",
                               outcome=outcome, run_id=run_id)
             else:
@@ -115,6 +122,15 @@ class BatchQueue:
             state="refused", message=f"{why} — gave up after {MAX_TRIES} tries"[:500], outcome=outcome,
             run_id=run_id, finished_at=_now()))
         return retry.rowcount + gave_up.rowcount
+
+    def requeue_aborted(self, batch_id: uuid.UUID | str, user: str) -> int:
+        """A technician's or operator's explicit re-queue of the batch's units a person aborted."""
+        with self.store.write_engine.begin() as conn:
+            return conn.execute(batch_items.update().where(
+                batch_items.c.batch_id == uuid.UUID(str(batch_id)), batch_items.c.state == "done",
+                batch_items.c.outcome == "ABORTED").values(
+                state="queued", station=None, bay=None, command_id=None, acked=False, outcome=None, run_id=None,
+                finished_at=None, message=f"re-queued by {user}")).rowcount
 
     def cancel(self, batch_id: uuid.UUID | str, user: str) -> int:
         with self.store.write_engine.begin() as conn:

@@ -25,7 +25,8 @@ class BatchDispatcher:
             self.queue.acknowledge(ack.id, ack.ok, ack.message)
         for unit in report.finished:
             if unit.batch_id and unit.batch_id != "local":
-                self.queue.finish(unit.command_id, unit.serial, unit.outcome, unit.run_id)
+                self.queue.finish(unit.command_id, unit.serial, unit.outcome, unit.run_id,
+                                  requeue=not unit.operator_abort)
         now = time.monotonic()
         if now - self._last_expire > self.expire_every_s:
             self._last_expire = now
@@ -33,7 +34,7 @@ class BatchDispatcher:
                 log.warning("%d batch units went back to the queue: their start was never acknowledged", n)
         commands = []
         for bay in report.bays:
-            if bay.state != "idle" or not bay.accepts_batch:
+            if bay.state != "idle" or not bay.accepts_batch or bay.holding:  # holding: the operator's plate
                 continue
             cid = f"batch-{uuid.uuid4()}"
             serials = self.queue.claim(report.station, bay.bay, bay.plate_size, cid)

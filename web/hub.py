@@ -37,6 +37,7 @@ ALLOWED_IN: dict[str, frozenset[str]] = {
     "pause": frozenset({"running"}),
     "resume": frozenset({"paused"}),
     "reset": frozenset({"faulted"}),
+    "clear": frozenset({"idle", "faulted"}),
 }
 OPEN = ("queued", "delivered")
 log = logging.getLogger(__name__)

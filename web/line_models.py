@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 BayState = Literal["idle", "loading", "running", "paused", "stopping", "faulted", "offline"]
 SlotOutcome = Literal["PASS", "FAIL", "ERROR", "ABORTED", "INTERRUPTED"]
-CommandType = Literal["start", "abort", "stop", "pause", "resume", "reset"]
+CommandType = Literal["start", "abort", "stop", "pause", "resume", "reset", "clear"]
 Name = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
 
@@ -59,6 +59,8 @@ class BayStatus(_Strict):
     changed_at: float = 0.0  # UNIX seconds of the last state or step change (for the live-delay figure)
     plate_size: int = Field(8, ge=1, le=64)
     accepts_batch: bool = True  # takes work from the line's batch queue when idle
+    holding: bool = False  # the last plate is the operator's (verdicts shown) until she clears it
+    last_exit: str | None = Field(None, max_length=16)  # how the plate on the bay ended: success|fail|error|abort
 
 
 class CommandAck(_Strict):
@@ -76,6 +78,7 @@ class FinishedUnit(_Strict):
     serial: str = Field(max_length=64)
     outcome: SlotOutcome
     run_id: str | None = Field(None, max_length=64)
+    operator_abort: bool = False  # ABORTED by a person: never re-queued by itself (a fault's ABORTED is)
 
 
 class StationReport(_Strict):

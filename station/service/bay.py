@@ -6,7 +6,10 @@ runs the plan and stores one record per unit; the status follows the engine's do
 
 A gimbal holding an e-stop or an alarm is never cleared by the station on its own: the bay faults and
 refuses plates until a technician's `reset`, which is the audited clear (ALARM RESET to the latched axes,
-then the drives are read again to say whether the latch really went)."""
+then the drives are read again to say whether the latch really went).
+
+A plate belongs to the operator until she lets go: a plate started by hand, or one she aborted, leaves the
+bay `holding` its verdicts and taking no queued work until the plate is cleared (`clear`, or her next start)."""
 
 from __future__ import annotations
 
@@ -81,6 +84,8 @@ class BayController:
         self.step: dict | None = None
         self.plates_done = 0
         self.fixture_gate = None  # station.service.fixture_gate.FixtureGate when the bay needs fixture checks
+        self.holding = False  # the last plate is the operator's until she clears it: no queued work meanwhile
+        self.operator_abort = False  # this plate was aborted by a person (not a fault or a shutdown)
 
     # ---- control ---------------------------------------------------------------------------------------
     def start(self, serials: list[str | None], operator: str, batch_id: str | None = None,
@@ -103,14 +108,27 @@ class BayController:
             raise ValueError("; ".join(refused))
         self.serials, self.operator, self.batch_id, self.command_id = serials, operator, batch_id, command_id
         self.last = LastPlate()
+        self.holding = self.operator_abort = False  # a new plate is letting go of the last one
         self._set_state("loading")
         self.task = asyncio.create_task(self._run(on_done), name=f"bay-{self.name}")
         return self.task
 
     def abort(self, reason: str = "aborted by the operator") -> None:
+        """A person's abort: the plate ends ABORTED and the bay holds it (the units are never re-queued by
+        themselves). A shutdown aborts the engine directly, which is an interruption, not this."""
         if self.engine is None:
             raise BayBusy(f"{self.name} has no run to abort")
+        self.operator_abort = True
         self.engine.abort(reason)
+
+    def clear(self) -> None:
+        """The operator has unloaded the plate: drop its verdicts and take work again."""
+        if self.state not in ("idle", "faulted"):
+            raise BayBusy(f"{self.name} is {self.state}; a plate can be cleared only when the bay is idle")
+        self.holding = self.operator_abort = False
+        self.serials = []
+        self.last = LastPlate(ended=self.last.ended, cycle_s=self.last.cycle_s)  # the line keeps its cycle time
+        self._touch()
 
     def stop(self) -> None:
         if self.engine is None:
@@ -281,6 +299,8 @@ class BayController:
             self.prediction = None
             self.step = None
             self.plates_done += 1
+            # a hand-started plate, or any plate a person aborted, stays hers until she clears it
+            self.holding = self.operator_abort or self.batch_id is None
             if self.state not in ("faulted",):
                 self._set_state("idle")
             if on_done is not None:
@@ -363,7 +383,8 @@ class BayController:
                 "expected_s": round(pred.total, 2), "last_cycle_s": self.last.cycle_s, "slots": slots,
                 "alarms": list(self.alarms)[-50:],
                 "changed_at": self.changed_at, "plate_size": self.plate_size,
-                "accepts_batch": self.accepts_batch and self.state == "idle"}
+                "holding": self.holding, "last_exit": self.last.exit_status if e is None else None,
+                "accepts_batch": self.accepts_batch and self.state == "idle" and not self.holding}
 
 
 def _axis(a: AxisStatus) -> dict:

@@ -158,6 +158,9 @@ class StationService:
                           on_done=self._plate_done(cid), command_id=cid)
             elif kind == "abort":
                 bay.abort(cmd.get("reason") or f"aborted by {cmd.get('operator') or 'the dashboard'}")
+            elif kind == "clear":
+                bay.clear()
+                message = f"{bay.name}: plate cleared, ready for the next"
             elif kind == "reset":
                 message = await bay.reset(cmd.get("operator"), cmd.get("reason"), cid)
             elif kind in ("stop", "pause", "resume"):
@@ -180,7 +183,7 @@ class StationService:
                     continue
                 self.finished.append({"batch_id": bay.batch_id, "command_id": command_id, "bay": bay.name,
                                       "serial": s["serial"], "outcome": s.get("outcome") or "ERROR",
-                                      "run_id": s.get("run_id")})
+                                      "run_id": s.get("run_id"), "operator_abort": bay.operator_abort})
                 rows.append((s["serial"], s.get("run_id") or "", s.get("outcome") or "ERROR"))
             if bay.batch_id == "local":
                 self.queue.mark_done(rows)
@@ -199,7 +202,8 @@ class StationService:
                 if bay.check_fixture():  # a check is due: the bay shows why and takes no plate
                     continue
                 last_end = bay.last.ended or 0.0
-                if bay.state != "idle" or not bay.accepts_batch or time.time() - last_end < idle_s:
+                if (bay.state != "idle" or not bay.accepts_batch or bay.holding
+                        or time.time() - last_end < idle_s):
                     continue
                 serials = self.queue.take(bay.plate_size)
                 if not serials:

@@ -112,3 +112,14 @@ def cancel(batch_id: str, request: Request, p: Principal = BATCH_SUBMIT) -> Batc
         raise HTTPException(404, f"no batch {batch_id!r}")
     q.cancel(bid, p.username)
     return BatchOut.model_validate(q.get(bid))
+
+
+@router.post("/batches/{batch_id}/requeue", response_model=BatchOut,
+             summary="Queue again the units an operator aborted")
+def requeue(batch_id: str, request: Request, p: Principal = BATCH_SUBMIT) -> BatchOut:
+    q = _queue(request)
+    bid = _uuid(batch_id)
+    if q.get(bid, items=False) is None:
+        raise HTTPException(404, f"no batch {batch_id!r}")
+    q.requeue_aborted(bid, p.username)
+    return BatchOut.model_validate(q.get(bid))

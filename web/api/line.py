@@ -27,7 +27,8 @@ STREAM_MAX_S = 60.0
 RETRY_MS = 1000
 # the permission each command needs, checked in the route (the dependency only knows line.read)
 COMMAND_PERMISSION: dict[str, str] = {"start": "run.start", "abort": "run.control", "stop": "run.control",
-                                      "pause": "run.pause", "resume": "run.pause", "reset": "run.pause"}
+                                      "pause": "run.pause", "resume": "run.pause", "reset": "run.pause",
+                                      "clear": "run.start"}
 
 
 class CommandRequest(BaseModel):

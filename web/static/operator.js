@@ -4,6 +4,7 @@
 const KEY = "nt.operator.bay";  // the station/bay this screen drives, remembered across reloads
 let VIEW = null, PATTERN = null, CHOSEN = null, LAST_STATE = null, PENDING = null, PENDING_RESET = null;
 let lastTyped = 0;  // when a printable key last reached the Start button (a scanner typing into it)
+let LET_GO = false;  // this screen has cleared the held plate: hide its verdicts until the station agrees
 
 // The reason in plain words and what to do come with the station's report (station/recipes/words.py, one
 // catalog for the screens, the CLI and the exports); the station's own message stays beside them as detail.
@@ -46,7 +47,7 @@ function choose(station, bay) {
   CHOSEN = { station, bay: bay || (st && st.bays[0] ? st.bays[0].bay : "") };
   localStorage.setItem(KEY, `${CHOSEN.station}/${CHOSEN.bay}`);
   document.getElementById("slots").dataset.plate = "";  // rebuild the inputs for this bay
-  LAST_STATE = null; PENDING = null;
+  LAST_STATE = null; PENDING = null; LET_GO = false;
   render(VIEW);
   if (inputs()[0]) inputs()[0].focus();  // ready for the scanner
 }
@@ -60,10 +61,24 @@ function buildSlots(n) {
   box.replaceChildren(...Array.from({ length: n }, (_, i) => el("div", { class: "op-slot", id: `op-slot-${i + 1}` },
     el("label", { for: `serial-${i + 1}` }, `Slot ${i + 1}`),
     el("input", { id: `serial-${i + 1}`, class: "serial", "data-slot": i + 1, autocomplete: "off", spellcheck: "false",
-                  maxlength: 64, onkeydown: onSlotKey, oninput: checkSlots }),
+                  maxlength: 64, onkeydown: onSlotKey, oninput: onSlotInput }),
     el("span", { class: "check", id: `check-${i + 1}` }),
     el("div", { class: "result", id: `result-${i + 1}` }))));
 }
+
+// The plate on the bay is the operator's until she lets go: "New plate" or the first scan of the next plate
+// clears its verdicts here and on the station, which then takes queued work again.
+async function letGo() {
+  const bay = currentBay();
+  if (!bay || !bay.holding || LET_GO) return;
+  LET_GO = true;
+  renderResults(bay);
+  try {
+    await api("POST", `/api/v1/stations/${encodeURIComponent(CHOSEN.station)}/bays/${encodeURIComponent(CHOSEN.bay)}/commands`,
+              { type: "clear" });
+  } catch (err) { LET_GO = false; say(`The last plate is not cleared: ${err.detail}`, true); render(VIEW); }
+}
+function onSlotInput() { checkSlots(); letGo(); }
 
 // A keyboard-wedge scanner ends each code with Enter: move on, never submit.
 function onSlotKey(e) {
@@ -158,8 +173,9 @@ async function reset() {
 // ---- drawing --------------------------------------------------------------------------------------------------
 function renderResults(bay) {
   const bySlot = Object.fromEntries((bay.slots || []).map(s => [s.slot, s]));
+  const gone = LET_GO && bay.holding;  // cleared here, the station's next report will say so
   inputs().forEach((inp, i) => {
-    const s = bySlot[i + 1], box = document.getElementById(`result-${i + 1}`);
+    const s = gone ? null : bySlot[i + 1], box = document.getElementById(`result-${i + 1}`);
     if (!s || !s.outcome) {
       box.replaceChildren(s && s.serial && bay.state !== "idle" ? el("span", { class: "testing" }, "testing\u2026") : "");
       box.className = "result";
@@ -186,6 +202,7 @@ function render(view) {
     return;
   }
   buildSlots(bay.plate_size);
+  if (!bay.holding) LET_GO = false;
   document.getElementById("bay-state").replaceChildren(stateBadge(bay.state));
   const busy = ["loading", "running", "paused", "stopping"].includes(bay.state);
   // a plate that has just finished is unloaded next: clear the scans and wait for the first of the next plate
@@ -193,7 +210,7 @@ function render(view) {
     inputs().forEach(inp => { inp.value = ""; });
     checkSlots();
     inputs()[0].focus();
-    say("Plate finished. Unload it, then scan the next one.");
+    say(bay.last_exit === "abort" ? "Aborted \u2014 unload the plate." : "Plate finished. Unload it, then scan the next one.");
   }
   if (busy) {  // the inputs show what is on the plate in hand
     const bySlot = Object.fromEntries((bay.slots || []).map(s => [s.slot, s]));
@@ -205,7 +222,12 @@ function render(view) {
   abortBtn.hidden = !busy || !ME.permissions.includes("run.control");
   document.getElementById("reset").hidden = bay.state !== "faulted" || !ME.permissions.includes("run.pause");
 
-  const step = bay.step ? `Step ${bay.step.index + 1} of ${bay.step.count}: ${bay.step.label}` : (bay.state === "idle" ? "Ready for a plate" : "");
+  const held = bay.state === "idle" && bay.holding && !LET_GO;
+  const step = bay.step ? `Step ${bay.step.index + 1} of ${bay.step.count}: ${bay.step.label}`
+    : held ? (bay.last_exit === "abort" ? "Aborted \u2014 unload the plate" : "Plate done \u2014 unload it, then scan the next plate")
+    : bay.state === "idle" ? "Ready for a plate"
+    : bay.state === "loading" ? "Loading the plate\u2026" : ["running", "paused"].includes(bay.state) ? "Starting\u2026" : "";
+  document.getElementById("step").dataset.held = held ? (bay.last_exit === "abort" ? "aborted" : "done") : "";
   document.getElementById("step").textContent = step;
   const pct = Math.round(100 * (bay.progress || 0));
   document.getElementById("bar").style.width = `${pct}%`;
@@ -246,7 +268,7 @@ function render(view) {
     else if (e.key === "Enter" && Date.now() - lastTyped < 1500) e.preventDefault();
   });
   document.getElementById("clear").addEventListener("click", () => {
-    inputs().forEach(inp => { inp.value = ""; }); checkSlots(); say(""); if (inputs()[0]) inputs()[0].focus();
+    inputs().forEach(inp => { inp.value = ""; }); checkSlots(); say(""); letGo(); if (inputs()[0]) inputs()[0].focus();
   });
   document.getElementById("abort").addEventListener("click", askAbort);
   document.getElementById("abort-yes").addEventListener("click", abort);
