@@ -197,3 +197,39 @@ async def test_an_estop_faults_the_bay_until_a_technician_resets_it(tmp_path):
         assert svc.report()["bays"][0]["state"] == "idle" and svc.report()["bays"][0]["alarms"] == []
     finally:
         await svc.shutdown(grace_s=0)
+
+
+async def test_an_operators_plate_holds_the_bay_until_she_clears_it_and_her_abort_is_never_requeued(tmp_path):
+    """The station's own queue (the demo's feeder) must not take a bay whose plate the operator has not let
+    go: a hand-started plate that finished, or one she aborted. `clear` lets go; a shutdown's abort is not hers."""
+    svc = await started(station_toml(tmp_path, "st-h", {"bay-1": 2}))
+    bay = svc.bays["bay-1"]
+    try:
+        ack = await svc.execute({"id": "go", "type": "start", "bay": "bay-1", "serials": ["NTH0000001"],
+                                 "operator": "olga"})
+        assert ack["ok"], ack
+        await wait_for(lambda: bay.step and bay.step["index"] >= 2, 60, "the run to get going")
+        assert (await svc.execute({"id": "ab", "type": "abort", "bay": "bay-1", "reason": "wrong plate"}))["ok"]
+        await wait_for(lambda: bay.state == "idle", 60, "the aborted run to clean up")
+        svc.queue.pending = ["NTH0000002", "NTH0000003"]  # queued work arrives while she holds the plate
+        status = svc.report()["bays"][0]
+        assert status["holding"] and status["last_exit"] == "abort" and not status["accepts_batch"], status
+        assert [s["outcome"] for s in status["slots"]] == ["ABORTED"]
+        assert [(f["serial"], f["outcome"], f["operator_abort"]) for f in svc.finished] == [
+            ("NTH0000001", "ABORTED", True)]
+        await asyncio.sleep(1.5)  # the feed loop looks every 0.2 s: it must leave her plate alone
+        assert bay.state == "idle" and bay.plates_done == 1 and len(svc.queue) == 2
+        busy = await svc.execute({"id": "cl0", "type": "clear", "bay": "bay-9"})
+        assert not busy["ok"]
+        assert (await svc.execute({"id": "cl", "type": "clear", "bay": "bay-1"}))["ok"]
+        assert svc.report()["bays"][0]["slots"] == []  # her verdicts go with the plate
+        # let go: the queue takes the bay, and a queued plate does not hold it
+        await wait_for(lambda: bay.plates_done == 2 and bay.state == "idle", 120, "the queued plate")
+        assert not bay.holding and bay.operator == "queue" and len(svc.queue) == 0
+        assert svc.report()["bays"][0]["accepts_batch"]
+    finally:
+        await svc.shutdown(grace_s=0)
+    store = store_of(svc)
+    got = outcomes(store)
+    assert got["NTH0000001"] == ["ABORTED"] and sorted(got) == ["NTH0000001", "NTH0000002", "NTH0000003"]
+    store.close()
