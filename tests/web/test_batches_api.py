@@ -17,10 +17,11 @@ def station_client(base: str, store) -> httpx.Client:
     return httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=10)
 
 
-def report(st: httpx.Client, bays: dict[str, str], acks=(), finished=()) -> list[dict]:
+def report(st: httpx.Client, bays: dict[str, str], acks=(), finished=(), holding=()) -> list[dict]:
     body = {"station": "st1", "time": time.time(), "heartbeat_s": 1.0, "acks": list(acks),
             "finished": list(finished),
-            "bays": [{"bay": b, "state": s, "plate_size": 4, "accepts_batch": s == "idle"} for b, s in bays.items()]}
+            "bays": [{"bay": b, "state": s, "plate_size": 4, "holding": b in holding,
+                      "accepts_batch": s == "idle" and b not in holding} for b, s in bays.items()]}
     r = st.post("/api/v1/stations/st1/report", json=body)
     assert r.status_code == 200, r.text
     return r.json()["commands"]
@@ -106,3 +107,36 @@ def test_the_queue_survives_a_dashboard_restart_and_unacknowledged_starts_return
     time.sleep(0.01)
     assert q.expire_unacknowledged() == 2
     assert q.claim("st2", "A", 8, "c2") == ["NTR0000001", "NTR0000002"]
+
+
+def test_an_operators_abort_is_not_requeued_and_a_held_bay_gets_no_plate(dashboard):
+    """A unit a person aborted is done (ABORTED) until someone re-queues it; a fault's ABORTED (an e-stop,
+    a shutdown) still goes back by itself. A bay holding the operator's plate is given nothing, even if it
+    (wrongly) said it accepts batch work."""
+    base, app = dashboard
+    tess = login(base, "tess")
+    serials = [f"NTA{i:07d}" for i in range(1, 5)]
+    batch = tess.post("/api/v1/batches", json={"serials": serials}).json()
+    st = station_client(base, app.state.store)
+    (start,) = report(st, {"A": "idle"})
+    report(st, {"A": "running"}, acks=[{"id": start["id"], "ok": True}])
+    fin = [{"batch_id": batch["batch_id"], "command_id": start["id"], "bay": "A", "serial": s, "outcome": "ABORTED",
+            "run_id": f"run-{s}", "operator_abort": s != serials[3]} for s in serials]
+    report(st, {"A": "running"}, finished=fin)
+    by = {i["serial"]: i for i in tess.get(f"/api/v1/batches/{batch['batch_id']}").json()["items"]}
+    assert [by[s]["state"] for s in serials] == ["done", "done", "done", "queued"], by
+    assert "re-queue" in by[serials[0]]["message"]
+    # the operator holds her aborted plate: the bay says idle, and still gets no plate
+    body = {"station": "st1", "time": time.time(), "heartbeat_s": 1.0,
+            "bays": [{"bay": "A", "state": "idle", "plate_size": 4, "holding": True, "accepts_batch": True}]}
+    r = st.post("/api/v1/stations/st1/report", json=body)
+    assert r.status_code == 200 and r.json()["commands"] == [], r.text
+    assert report(st, {"A": "idle"}, holding={"A"}) == []
+    # she clears it: the fault's unit goes out again, the aborted ones only once someone re-queues them
+    (again,) = report(st, {"A": "idle"})
+    assert again["serials"] == [serials[3]]
+    olga = login(base, "olga")
+    assert olga.post(f"/api/v1/batches/{batch['batch_id']}/requeue").status_code == 403  # operators may not
+    r = tess.post(f"/api/v1/batches/{batch['batch_id']}/requeue")
+    assert r.status_code == 200 and r.json()["counts"]["queued"] == 3, r.text
+    assert tess.post("/api/v1/batches/00000000-0000-0000-0000-000000000000/requeue").status_code == 404
