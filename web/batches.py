@@ -54,7 +54,7 @@ class BatchDispatcher:
                 log.warning("%d batch units went back to the queue: their start was never acknowledged", n)
         commands = []
         for bay in report.bays:
-            if bay.state != "idle" or not bay.accepts_batch:
+            if bay.state != "idle" or not bay.accepts_batch or bay.holding:  # holding: the operator's plate
                 continue
             cid = f"batch-{uuid.uuid4()}"
             serials = self.queue.claim(report.station, bay.bay, bay.plate_size, cid)
@@ -85,8 +85,9 @@ class BatchDispatcher:
             return  # the run is still being forwarded: ask again on the next report
         del self.waiting[key]
         assert unit.command_id is not None  # an assignment was found under it, above
-        if problem is None:
-            self.queue.finish(unit.command_id, unit.serial, unit.outcome, unit.run_id)
+        if problem is None:  # an operator's abort stays done: she re-queues it herself
+            self.queue.finish(unit.command_id, unit.serial, unit.outcome, unit.run_id,
+                              requeue=not unit.operator_abort)
             return
         why = (f"run {unit.run_id} did not reach the central records within {self.run_wait_s:g} s"
                if problem == "missing" else problem)
