@@ -125,7 +125,7 @@ def test_an_operators_abort_is_not_requeued_and_a_held_bay_gets_no_plate(dashboa
     (start,) = report(st, {"A": "idle"})
     report(st, {"A": "running"}, acks=[{"id": start["id"], "ok": True}])
     fin = [{"batch_id": batch["batch_id"], "command_id": start["id"], "bay": "A", "serial": s, "outcome": "ABORTED",
-            "run_id": f"run-{s}", "operator_abort": s != serials[3]} for s in serials]
+            "run_id": None, "operator_abort": s != serials[3]} for s in serials]
     report(st, {"A": "running"}, finished=fin)
     by = {i["serial"]: i for i in tess.get(f"/api/v1/batches/{batch['batch_id']}").json()["items"]}
     assert [by[s]["state"] for s in serials] == ["done", "done", "done", "queued"], by

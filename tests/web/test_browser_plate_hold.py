@@ -16,6 +16,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.web.browser import wait_js
 from tests.web.live import password_of
 from tests.web.test_browser_e2e import RealLine, login
 
@@ -60,7 +61,7 @@ def test_an_aborted_batch_plate_waits_to_be_unloaded_and_is_not_requeued(browser
         batch = c.post("/api/v1/batches", json={"serials": serials, "note": "abort flow"}).json()
         page.locator("#bay-state [data-state=running]").wait_for(timeout=30_000)
         assert line.engine_bay().operator == "batch" and line.engine_bay().serials == serials
-        page.wait_for_function("document.getElementById('step').textContent.startsWith('Step ')", timeout=30_000)
+        wait_js(page, "document.getElementById('step').textContent.startsWith('Step ')", timeout=30_000)
         page.click("#abort")
         page.fill("#abort-reason", "wrong plate loaded")
         page.click("#abort-yes")
