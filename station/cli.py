@@ -47,12 +47,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--operator", default=os.environ.get("USER", "operator"))
     r.add_argument("--station", default="station-1", dest="station_name")
     r.add_argument("--bay", default="bay-1")
-    r.add_argument("--fixture-id", default=None)
+    r.add_argument("--fixture-id", default=None,
+                   help="the fixture's name in the records (default: --gimbal's URL; --sim: sim-K, its fixture seed)")
     r.add_argument("--fixture-model", default=None, metavar="FILE",
                    help="the fixture model (JSON) to calibrate the case frame with, instead of the records store's "
                         "latest for the fixture id; with --sim, 'truth' gives the simulated fixture's own")
-    r.add_argument("--fixture-seed", type=int, default=None,
-                   help="--sim: a realistic fixture drawn from this seed (level error, offsets, mounts, ring-down)")
+    fx = r.add_mutually_exclusive_group()
+    fx.add_argument("--fixture-seed", type=int, default=None,
+                    help="--sim: the realistic fixture drawn from this seed (level error, offsets, mounts, "
+                         "ring-down; default: from --seed); with no model yet it is characterised first")
+    fx.add_argument("--ideal-fixture", action="store_true",
+                    help="--sim: exact axes and a level base, calibrated with no fixture model")
     r.add_argument("--json", action="store_true", help="print one JSON result instead of tables")
     r.add_argument("--no-records", action="store_true", help="do not write to the records store")
     _common(r)

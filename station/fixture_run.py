@@ -107,7 +107,21 @@ def _store(args):
 
 
 def _fixture_id(args) -> str:
-    return args.fixture_id or (f"sim-{args.bay}" if args.sim is not None else args.bay)
+    """--fixture-id, else a simulated bay's own fixture's (sim-K for the fixture drawn from seed K), else the bay."""
+    if args.fixture_id:
+        return args.fixture_id
+    return _sim_settings(args).fixture_id() if args.sim is not None else args.bay
+
+
+def _sim_settings(args, units: int | None = None):
+    from fixtures.bay import BaySettings  # the simulator, only when asked for
+
+    try:
+        return BaySettings(units=units or args.sim, speed=args.speed, seed=args.seed, modbus_port=0,
+                           fixture_seed=args.fixture_seed, fixture_drift_deg_per_hour=args.fixture_drift,
+                           fixture_drift_max_deg=args.fixture_drift_max)
+    except ValueError as exc:
+        raise FixtureRunError(str(exc)) from None
 
 
 # ---- the bay ---------------------------------------------------------------------------------------------
@@ -121,8 +135,9 @@ class Ref:
 class Session:
     """The gimbal and the reference units, over the ordinary drivers (or an in-process simulated bay)."""
 
-    def __init__(self, args, slots: list[int]) -> None:
+    def __init__(self, args, slots: list[int], settings=None) -> None:
         self.args, self.slots, self.speed = args, slots, args.speed
+        self.settings = settings  # --sim: the bay's fixtures.bay.BaySettings (default: from the arguments)
         self.sim = None
         self.clock = None  # station.clock: a simulated bay's own world clock, else the wall clock (scaled)
         self.gimbal = None
@@ -161,16 +176,10 @@ class Session:
         return self
 
     async def _start_sim(self) -> tuple[str, list[str]]:
-        from fixtures.bay import BaySettings, SimBay  # the simulator, only when asked for
+        from fixtures.bay import SimBay  # the simulator, only when asked for
         from fixtures.reference import make_reference, seat
 
-        a = self.args
-        try:
-            settings = BaySettings(units=len(self.slots), speed=a.speed, seed=a.seed, modbus_port=0,
-                                   fixture_seed=a.fixture_seed, fixture_drift_deg_per_hour=a.fixture_drift,
-                                   fixture_drift_max_deg=a.fixture_drift_max)
-        except ValueError as exc:
-            raise FixtureRunError(str(exc)) from None
+        settings = self.settings or _sim_settings(self.args, len(self.slots))
         self.sim = await SimBay(settings).start()
         for u, slot in zip(self.sim.units, self.slots, strict=True):
             make_reference(u)
@@ -273,20 +282,7 @@ def _progress(args):
 async def _characterise(args, slots: list[int]) -> int:
     store = _store(args)
     try:
-        async with Session(args, slots) as s:
-            caps = await s.run_poses(CHAR_POSES, 0.0, _progress(args))
-            await s.reseat(180.0)
-            caps += await s.run_poses(CHAR_POSES, 180.0, _progress(args))
-            if s.sim is not None:
-                await s.reseat(0.0)
-        fit = characterise(caps)
-        model = model_document(fit, _fixture_id(args), args.technician, slots)
-        path, sha = _recording(args, "characterise", {"fixture_id": _fixture_id(args), "poses": CHAR_POSES,
-                                                      "captures": _caps_json(caps), "model": model})
-        if store is not None:
-            model["version"] = store.add_fixture_model(_fixture_id(args), model, args.technician, str(path), sha)
-        if args.out:
-            Path(args.out).write_text(json.dumps(model, indent=1))
+        model, path, simulated, _ = await characterise_and_store(args, slots, store)
     finally:
         if store is not None:
             store.close()
@@ -294,9 +290,31 @@ async def _characterise(args, slots: list[int]) -> int:
         print(json.dumps(model, indent=1))
     else:
         _print_model(model, path)
-    if s.sim is None:
+    if not simulated:
         print("station: fixture: turn the reference unit back to its usual seat", file=sys.stderr)
     return EXIT_OK
+
+
+async def characterise_and_store(args, slots: list[int], store, settings=None) -> tuple[dict, Path, bool, float]:
+    """Both seatings of CHAR_POSES, the fit, its recording and (with a store) the stored version. Returns the
+    model document, the recording's path, whether the bay was simulated and the seconds it took on its clock."""
+    async with Session(args, slots, settings) as s:
+        t0 = s.clock.now()
+        caps = await s.run_poses(CHAR_POSES, 0.0, _progress(args))
+        await s.reseat(180.0)
+        caps += await s.run_poses(CHAR_POSES, 180.0, _progress(args))
+        if s.sim is not None:
+            await s.reseat(0.0)
+        took = s.clock.now() - t0
+    fit = characterise(caps)
+    model = model_document(fit, _fixture_id(args), args.technician, slots)
+    path, sha = _recording(args, "characterise", {"fixture_id": _fixture_id(args), "poses": CHAR_POSES,
+                                                  "captures": _caps_json(caps), "model": model})
+    if store is not None:
+        model["version"] = store.add_fixture_model(_fixture_id(args), model, args.technician, str(path), sha)
+    if getattr(args, "out", None):
+        Path(args.out).write_text(json.dumps(model, indent=1))
+    return model, path, s.sim is not None, took
 
 
 def model_document(fit, fixture_id: str, made_by: str, slots: list[int]) -> dict:

@@ -61,3 +61,43 @@ def from_sim_truth(truth: dict) -> FixtureUse:
     "given" model, the best a characterisation could find."""
     keys = ("level_x_deg", "level_y_deg", "outer_offset_deg", "inner_offset_deg", "nonorth_deg", "mounts_deg")
     return FixtureUse({k: truth[k] for k in keys}, None, f"the simulated bay's truth ({truth.get('source')})")
+
+
+class FixtureModelMissing(ValueError):
+    """A case-frame run with no fixture model that covers its plate: calibrating anyway would be wrong by the
+    fixture's level error and the slots' mountings, so the run is refused (a simulated bay characterises)."""
+
+    def __init__(self, fixture_id: str, missing_slots: list[int] | None = None, version: int | None = None):
+        self.fixture_id, self.missing_slots, self.version = fixture_id, missing_slots, version
+        if missing_slots:
+            what = (f"fixture {fixture_id}'s model v{version} has no mounting for slot(s) "
+                    f"{', '.join(str(s + 1) for s in missing_slots)}")
+        else:
+            what = f"fixture {fixture_id} has no fixture model in the records store"
+        super().__init__(f"{what}: a case-frame calibration needs one; characterise the fixture first "
+                         f"(station fixture characterise --fixture-id {fixture_id} ...)")
+
+
+def covers(use: FixtureUse, slots) -> list[int]:
+    """The 0-based slots of `slots` the model has no mounting for (an ideal use covers every slot)."""
+    if use.ideal:
+        return []
+    known = {int(k) for k in use.model.get("mounts_deg", {})}
+    return sorted(set(slots) - known)
+
+
+def resolve(plan, fixture_id: str, store, given: FixtureUse | None, slots) -> FixtureUse | None:
+    """The model a plan calibrates with: None for a fixture-frame plan; `given` (a file, the sim's truth, or
+    none for an ideal simulated fixture) if any; else the store's latest for `fixture_id`, which must know
+    every slot of the plate. Raises FixtureModelMissing otherwise, and lets a store error through."""
+    if plan.settings.get("calibration_frame", "case") != "case":
+        return None
+    if given is not None:
+        return given
+    found = from_store(store, fixture_id) if hasattr(store, "latest_fixture_model") else None
+    if found is None:
+        raise FixtureModelMissing(fixture_id)
+    missing = covers(found, slots)
+    if missing:
+        raise FixtureModelMissing(fixture_id, missing, found.version)
+    return found

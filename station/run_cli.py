@@ -49,18 +49,20 @@ async def run_command(args, plan) -> int:
     ctl = _Control(journal, args.bay)
     try:
         with ctl.signals():
-            if args.sim is not None:
-                try:
-                    sim, endpoints = await _start_sim(args)
-                except ValueError as exc:
-                    print(f"station: {exc}", file=sys.stderr)
-                    return EXIT_USAGE
-            else:
-                endpoints = BayEndpoints(args.gimbal, list(args.unit), list(args.serial))
+            settings = None
             try:
-                fixture = _fixture_model(args, sim)
-            except ValueError as exc:
-                print(f"station: --fixture-model: {exc}", file=sys.stderr)
+                if args.sim is not None:
+                    settings = _sim_settings(args)
+                fixture_id = args.fixture_id or (settings.fixture_id() if settings is not None else args.gimbal)
+                fixture = await _fixture_use(args, plan, settings, fixture_id, writer)
+                if settings is not None:
+                    sim, endpoints = await _start_sim(settings)
+                    if args.fixture_model == "truth" and fixture is not None:
+                        fixture = _truth(sim)
+                else:
+                    endpoints = BayEndpoints(args.gimbal, list(args.unit), list(args.serial))
+            except ValueError as exc:  # FixtureModelMissing too: one line naming `station fixture characterise`
+                print(f"station: {exc}", file=sys.stderr)
                 return EXIT_USAGE
             if ctl.signals_seen:
                 print("station: interrupted before anything moved", file=sys.stderr)
@@ -71,8 +73,7 @@ async def run_command(args, plan) -> int:
             if refusal:
                 print(f"station: {refusal}", file=sys.stderr)
                 return EXIT_USAGE
-            info = StationInfo(args.station_name, args.bay, args.operator,
-                               args.fixture_id or ("sim-bay" if sim else args.gimbal), __version__)
+            info = StationInfo(args.station_name, args.bay, args.operator, fixture_id, __version__)
             try:
                 journal.begin(args.bay, _journal_entry(plan, info, endpoints, sim is not None, writer is not None))
             except JournalBusy as exc:
@@ -112,22 +113,47 @@ def _refused_serials(writer, serials: list[str], recipe: str) -> list[str]:
     return out
 
 
-def _fixture_model(args, sim):
-    """--fixture-model: a file, or (--sim) the simulated fixture's truth; None: the records store's latest."""
-    from station.fixture_use import from_file, from_sim_truth
+async def _fixture_use(args, plan, settings, fixture_id: str, writer):
+    """The fixture model of a case-frame run (None for a fixture-frame one), before anything starts:
+    --fixture-model FILE; 'truth' (--sim: the simulated fixture's own, once the bay is up); an ideal simulated
+    fixture needs none; else the records store's latest for the fixture id. With none, a simulated bay's fixture
+    is characterised now (and stored); a hardware bay is refused (FixtureModelMissing, a ValueError)."""
+    from station.fixture_use import FixtureModelMissing, FixtureUse, from_file, resolve
 
-    given = getattr(args, "fixture_model", None)
-    if given is None:
-        return None
+    given = args.fixture_model
     if given == "truth":
-        if sim is None:
-            raise ValueError("'truth' is only known of a simulated bay (--sim)")
-        return from_sim_truth(sim.fixture.truth())
-    return from_file(given)
+        if settings is None:
+            raise ValueError("--fixture-model: 'truth' is only known of a simulated bay (--sim)")
+        return None if plan.settings.get("calibration_frame") != "case" else FixtureUse()  # replaced once it runs
+    use = None
+    if given is not None:
+        try:
+            use = from_file(given)
+        except ValueError as exc:
+            raise ValueError(f"--fixture-model: {exc}") from None
+    elif settings is not None and settings.ideal():
+        use = FixtureUse()  # an ideal fixture: its case frame is the nominal one
+    store = getattr(writer, "local", writer)
+    try:
+        return resolve(plan, fixture_id, store, use, range(args.sim if settings is not None else len(args.unit)))
+    except FixtureModelMissing as exc:
+        if settings is None:
+            raise ValueError(f"{exc}, or give --fixture-model FILE") from None
+    from station.cli import data_dir
+    from station.fixture_auto import characterise_sim_fixture
+
+    return await characterise_sim_fixture(settings, fixture_id, store, data_dir(args), args.operator,
+                                          say=lambda line: print(f"station: {line}", file=sys.stderr, flush=True))
 
 
-async def _start_sim(args):
-    from fixtures.bay import BaySettings, SimBay  # the simulator is imported only when asked for
+def _truth(sim):
+    from station.fixture_use import from_sim_truth
+
+    return from_sim_truth(sim.fixture.truth())
+
+
+def _sim_settings(args):
+    from fixtures.bay import BaySettings  # the simulator is imported only when asked for
     from fixtures.cli import parse_defects
 
     if not 1 <= args.sim <= 8:
@@ -136,8 +162,14 @@ async def _start_sim(args):
         defects = parse_defects(args.defect)
     except Exception as exc:
         raise ValueError(str(exc)) from exc
-    settings = BaySettings(units=args.sim, speed=args.speed, seed=args.seed, defects=defects, modbus_port=0,
-                           serials=list(args.serial) or None, fixture_seed=getattr(args, "fixture_seed", None))
+    return BaySettings(units=args.sim, speed=args.speed, seed=args.seed, defects=defects, modbus_port=0,
+                       serials=list(args.serial) or None, fixture_seed=args.fixture_seed,
+                       ideal_fixture=True if args.ideal_fixture else None)
+
+
+async def _start_sim(settings):
+    from fixtures.bay import SimBay  # the simulator is imported only when asked for
+
     bay = await SimBay(settings).start()
     ep = bay.endpoints()
     return bay, BayEndpoints(f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}",

@@ -89,7 +89,8 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
     `clock` (station.clock) is the time of the run: a simulated bay's own clock in its process; by default
     the wall clock, or at `time_scale` > 1 (a separate simulator) the units' tick counters.
     `fixture` (station.fixture_use.FixtureUse) is the fixture model a case-frame calibration uses; None: the
-    records store's latest for the fixture id, else an ideal one."""
+    records store's latest for the fixture id (none there: FixtureModelMissing, before anything moves)."""
+    use = _fixture_for(plan, info, writer, fixture, len(bay.unit_ports))  # refuses before anything opens
     bus = DocumentBus()
     runs_dir = data_dir / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
@@ -101,7 +102,7 @@ async def run_plate(plan: Plan, bay: BayEndpoints, info: StationInfo, data_dir: 
                       expected_serial=(bay.serials[i] if i < len(bay.serials) else None) or None)
              for i, port in enumerate(bay.unit_ports)]
     engine = Engine(plan, gimbal, slots, info, bus, time_scale, clock=clock)
-    engine.fixture = _fixture_for(plan, info, writer, fixture)
+    engine.fixture = use
     if engine.fixture is not None and not engine.fixture.ideal:
         gimbal.compensate = engine.fixture.fixture_model()
     mcap_path = runs_dir / f"{stamp}_{info.bay}_{engine.run_uid[:8]}.mcap"
@@ -136,21 +137,13 @@ def _ticks(slots: list[UnitSlot]) -> list[int | None]:
     return [getattr(s.driver.samples, "last_tick", None) if s.opened else None for s in slots]
 
 
-def _fixture_for(plan: Plan, info: StationInfo, writer, given):
-    """The model a case-frame plan calibrates with; None for a fixture-frame plan (today's behaviour)."""
-    from station.fixture_use import FixtureUse, from_store
+def _fixture_for(plan: Plan, info: StationInfo, writer, given, slots: int):
+    """The model a case-frame plan calibrates with (station.fixture_use.resolve); None for a fixture-frame plan.
+    With no model that covers the plate it raises FixtureModelMissing before anything moves: a case-frame
+    calibration with an ideal model on a real fixture would be silently wrong."""
+    from station.fixture_use import resolve
 
-    if plan.settings.get("calibration_frame", "fixture") != "case":
-        return None
-    if given is not None:
-        return given
-    store = getattr(writer, "local", writer)
-    try:
-        found = from_store(store, info.fixture_id) if hasattr(store, "latest_fixture_model") else None
-    except Exception as exc:  # an unreadable store: say so, calibrate with the ideal model
-        log.warning("fixture model of %s not read: %s", info.fixture_id, exc)
-        found = None
-    return found or FixtureUse()
+    return resolve(plan, info.fixture_id, getattr(writer, "local", writer), given, range(slots))
 
 
 def run_record(plan: Plan, info: StationInfo, report: RunReport, slot: UnitSlot, result: PlateResult,

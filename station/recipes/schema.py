@@ -94,7 +94,8 @@ class CalibrationSection(Strict):
     # "case": the host computes the gravity matrix in the unit's own case frame from the fixture model's true
     # orientations and writes it before SAVE (docs/calibration-math.md); "fixture": the firmware's own matrix,
     # referred to the nominal face vectors, i.e. to the fixture's frame (the behaviour before fixture models)
-    frame: Literal["case", "fixture"] = "fixture"  # "case" once the plate tests pass with it (see docs)
+    # the default: a run without a fixture model that covers its plate is refused (a simulated bay characterises)
+    frame: Literal["case", "fixture"] = "case"
 
 
 class LimitModel(Strict):

@@ -64,7 +64,8 @@ class BayController:
         self.endpoints = endpoints  # BayEndpoints of a hardware bay
         self.sim = sim  # fixtures.bay.SimBay of a simulated bay (swaps the plate in `load`)
         self.plate_size, self.accepts_batch = plate_size, accepts_batch
-        self.fixture_id = fixture_id or (f"sim-{name}" if sim is not None else name)
+        # a simulated bay's fixture names itself (sim-K: drawn from seed K), so no model is applied to another one
+        self.fixture_id = fixture_id or (getattr(sim, "fixture_id", f"sim-{name}") if sim is not None else name)
         self.state = "idle"
         self.engine = None
         self.task: asyncio.Task | None = None
@@ -78,6 +79,7 @@ class BayController:
         self.step: dict | None = None
         self.plates_done = 0
         self.fixture_gate = None  # station.service.fixture_gate.FixtureGate when the bay needs fixture checks
+        self._fixture = None  # the plate's station.fixture_use.FixtureUse (None: a fixture-frame recipe)
 
     # ---- control ---------------------------------------------------------------------------------------
     def start(self, serials: list[str | None], operator: str, batch_id: str | None = None,
@@ -98,6 +100,7 @@ class BayController:
         refused = self._refused(named)
         if refused:
             raise ValueError("; ".join(refused))
+        self._fixture = self.resolve_fixture()  # FixtureModelMissing (a ValueError): refused, nothing moved
         self.serials, self.operator, self.batch_id, self.command_id = serials, operator, batch_id, command_id
         self.last = LastPlate()
         self._set_state("loading")
@@ -155,6 +158,25 @@ class BayController:
         cleared = [a.axis for a in before.latched]
         return (f"reset {self.name}: cleared {' and '.join(cleared)} (drives read clear again)" if cleared
                 else f"reset {self.name}: the gimbal held no latch") + override
+
+    def resolve_fixture(self):
+        """The fixture model this bay's plates calibrate with (station.fixture_use.resolve, over every slot of the
+        bay); an ideal simulated fixture needs none. Raises FixtureModelMissing when the store has none."""
+        from station.fixture_use import FixtureUse, resolve
+
+        given = FixtureUse() if self.sim is not None and getattr(self.sim, "ideal_fixture", False) else None
+        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        return resolve(self.ctx.plan, self.fixture_id, store, given, range(self.plate_size))
+
+    def model_refusal(self) -> str | None:
+        """Why a plate cannot start for want of a fixture model, or None."""
+        from station.fixture_use import FixtureModelMissing
+
+        try:
+            self.resolve_fixture()
+        except FixtureModelMissing as exc:
+            return f"{self.name} refuses to start: {exc}"
+        return None
 
     def check_fixture(self) -> str | None:
         """Before a plate: a bay whose fixture check is due or failed faults (FIXTURE_CHECK_*) and refuses,
@@ -266,7 +288,7 @@ class BayController:
             self._set_state("running")
             result = await run_plate(plan, endpoints, info, ctx.data_dir, ctx.writer, time_scale=ctx.speed,
                                      observers=[self._observer], on_engine=self._on_engine,
-                                     clock=self.sim.clock if self.sim is not None else None)
+                                     clock=self.sim.clock if self.sim is not None else None, fixture=self._fixture)
             ctx.journal.end(self.name)  # the records are stored (or queued for the central store)
             self._finished(result)
         except Exception as exc:

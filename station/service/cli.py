@@ -41,7 +41,8 @@ async def start_sim_bay(name: str, sim_cfg, speed: float):
     from fixtures.bay import BaySettings, SimBay  # only a simulated bay imports the simulator
 
     settings = BaySettings(units=sim_cfg.units, speed=speed, seed=sim_cfg.seed, defects=dict(sim_cfg.defects),
-                           modbus_port=0, transport=sim_cfg.transport)
+                           modbus_port=0, transport=sim_cfg.transport, fixture_seed=sim_cfg.fixture_seed,
+                           ideal_fixture=True if sim_cfg.ideal_fixture else None)
     return await SimBay(settings).start()
 
 

@@ -4,7 +4,8 @@
             speed (simulated bays only: at most this fast; a bay's own world clock times its runs), shutdown_grace_s
 [dashboard] url, token (or token_env / token_file), heartbeat_s
 [queue]     file (CSV of serial numbers), generate (the demo's endless feeder), idle_s
-[[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects} or gimbal + units;
+[[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects, fixture_seed,
+            ideal_fixture} or gimbal + units;
             fixture_check (production needs a passing fixture check; default: on for hardware bays only),
             check_interval_h (default 24)
 """
@@ -33,6 +34,16 @@ class SimBayConfig(_Strict):
     seed: int = 1
     defects: dict[str, str] = Field(default_factory=dict)  # serial or 1-based slot -> defect mode
     transport: str = Field("pty", pattern="^(pty|socket)$")
+    # the realistic fixture drawn from this seed (default: `seed`), or the ideal one; with no stored model the
+    # service characterises the simulated fixture at start (docs/simulator.md)
+    fixture_seed: int | None = None
+    ideal_fixture: bool = False
+
+    @model_validator(mode="after")
+    def _one_fixture(self):
+        if self.ideal_fixture and self.fixture_seed is not None:
+            raise ValueError("an ideal fixture takes no fixture_seed")
+        return self
 
 
 class BayConfig(_Strict):

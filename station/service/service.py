@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sys
 import time
 
 from station import __version__
@@ -71,6 +72,8 @@ class StationService:
                 endpoints = BayEndpoints(b.gimbal, list(b.units))
             self.bays[b.name] = bay = BayController(b.name, ctx, endpoints, sim, b.plate_size, b.accepts_batch,
                                                     b.fixture_id)
+            if sim is not None:
+                await self._characterise_sim(bay, sim)
             if b.fixture_check_required:
                 bay.fixture_gate = FixtureGate(getattr(self.writer, "local", self.writer), bay.fixture_id,
                                                b.check_interval_h)
@@ -81,6 +84,23 @@ class StationService:
                        asyncio.create_task(self._feed_loop(), name="feed")]
         log.info("station %s: %d bays, recipe %s", self.name, len(self.bays), plan.recipe_name)
         return self
+
+    async def _characterise_sim(self, bay: BayController, sim) -> None:
+        """A simulated bay whose fixture has no model that covers it: characterise it now, once, as a technician
+        would a real one (station/fixture_auto.py); the next start finds the stored model."""
+        from station.fixture_use import FixtureModelMissing
+
+        try:
+            bay.resolve_fixture()
+            return
+        except FixtureModelMissing:
+            pass
+        from station.fixture_auto import characterise_sim_fixture
+
+        store = getattr(self.writer, "local", self.writer)
+        await characterise_sim_fixture(sim.settings, bay.fixture_id, store, bay.ctx.data_dir, "station service",
+                                       say=lambda line: print(f"station: bay {bay.name}: {line}",
+                                                              file=sys.stderr, flush=True))
 
     def recover(self, ctx: ServiceContext) -> int:
         """Record as INTERRUPTED every unit of a plate the last process did not finish."""
@@ -151,7 +171,8 @@ class StationService:
             if kind == "start":
                 if self._closing:
                     raise BayBusy("the station is shutting down")
-                refusal = await bay.check_gimbal() or bay.check_fixture()  # both a technician's to clear
+                # each a technician's to clear: a latched gimbal, a due fixture check, no fixture model
+                refusal = await bay.check_gimbal() or bay.check_fixture() or bay.model_refusal()
                 if refusal:
                     raise BayBusy(refusal)
                 bay.start(cmd.get("serials") or [], cmd.get("operator") or "unknown", cmd.get("batch_id"),
@@ -196,7 +217,7 @@ class StationService:
             if self._closing:
                 continue
             for bay in self.bays.values():
-                if bay.check_fixture():  # a check is due: the bay shows why and takes no plate
+                if bay.check_fixture() or bay.model_refusal():  # the bay shows why and takes no plate
                     continue
                 last_end = bay.last.ended or 0.0
                 if bay.state != "idle" or not bay.accepts_batch or time.time() - last_end < idle_s:

@@ -33,12 +33,32 @@ def at_step(index: int, action):
     return start
 
 
+async def sim_fixture(plan, settings: BaySettings, writer, tmp_path: Path):
+    """The product's path to a case-frame run's fixture model on a simulated bay (as `station run --sim`): an
+    ideal fixture needs none; else the store's latest for the bay's fixture, or (none yet) the fixture is
+    characterised first and the model stored."""
+    from station.fixture_auto import characterise_sim_fixture
+    from station.fixture_use import FixtureModelMissing, FixtureUse, resolve
+
+    store = getattr(writer, "local", writer)
+    try:
+        return resolve(plan, settings.fixture_id(), store, FixtureUse() if settings.ideal() else None,
+                       range(settings.units))
+    except FixtureModelMissing:
+        return await characterise_sim_fixture(settings, settings.fixture_id(), store, tmp_path, "pytest")
+
+
 async def run_sim_plate(tmp_path: Path, units: int, speed: float, seed: int = 1, defects=None, writer=None,
-                        observers=None, before=None, recipe: Path = STANDARD):
+                        observers=None, before=None, recipe: Path = STANDARD, ideal_fixture: bool = False,
+                        fixture_seed: int | None = None):
     """Returns (PlateResult, bay); the bay is stopped when this returns, but its objects stay readable.
-    `before(bay)` runs once the bay is up, before the run starts (e.g. to seed a unit's NVM)."""
+    `before(bay)` runs once the bay is up, before the run starts (e.g. to seed a unit's NVM).
+    The bay's fixture is the realistic one drawn from `fixture_seed` (default: `seed`), characterised first when
+    `writer` has no model of it; a test whose point is not the fixture says `ideal_fixture=True`."""
     plan, _ = compile_recipe(recipe)
-    settings = BaySettings(units=units, speed=speed, seed=seed, defects=defects or {}, modbus_port=0)
+    settings = BaySettings(units=units, speed=speed, seed=seed, defects=defects or {}, modbus_port=0,
+                           fixture_seed=fixture_seed, ideal_fixture=True if ideal_fixture else None)
+    fixture = await sim_fixture(plan, settings, writer, tmp_path)
     async with SimBay(settings) as bay:
         if before is not None:
             before(bay)
@@ -46,6 +66,7 @@ async def run_sim_plate(tmp_path: Path, units: int, speed: float, seed: int = 1,
         endpoints = BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", [u["port"] for u in ep["units"]],
                                  [u["serial"] for u in ep["units"]])
         obs = [o(bay) if callable(o) and getattr(o, "wants_bay", False) else o for o in observers or []]
-        result = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, writer,
-                                 time_scale=speed, observers=obs, clock=bay.clock)
+        info = StationInfo(operator="pytest", fixture_id=bay.fixture_id)
+        result = await run_plate(plan, endpoints, info, tmp_path, writer, time_scale=speed, observers=obs,
+                                 clock=bay.clock, fixture=fixture)
         return result, bay

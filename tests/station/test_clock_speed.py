@@ -38,7 +38,7 @@ def assert_cycle_as_predicted(report) -> None:
 async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_path):
     runs = {}
     for speed in (20.0, 5.0, 1.0):  # speed 1 takes the plan's 90 s of wall time, or more on a loaded host
-        result, _ = await run_sim_plate(tmp_path / f"x{speed:g}", 1, speed, seed=SEED)
+        result, _ = await run_sim_plate(tmp_path / f"x{speed:g}", 1, speed, seed=SEED, ideal_fixture=True)
         assert_cycle_as_predicted(result.report)
         runs[speed] = (parameters(result), result.report.sim_seconds)
     ref, ref_cycle = runs[1.0]
@@ -65,7 +65,7 @@ async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_p
 
 
 async def test_a_plate_of_8_at_speed_20_passes_in_the_predicted_cycle_with_simulated_log_times(tmp_path):
-    result, _ = await run_sim_plate(tmp_path, 8, 20.0, seed=SEED)
+    result, _ = await run_sim_plate(tmp_path, 8, 20.0, seed=SEED, ideal_fixture=True)
     rep = result.report
     assert [s.outcome for s in rep.slots] == [Outcome.PASS] * 8, [(s.failure_code, s.failure_message)
                                                                   for s in rep.slots]
@@ -79,7 +79,7 @@ async def test_a_plate_of_8_at_speed_20_passes_in_the_predicted_cycle_with_simul
 async def test_busy_loops_on_every_core_slow_the_run_but_not_its_cycle(tmp_path):
     hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(2)]
     try:
-        result, _ = await run_sim_plate(tmp_path, 2, 20.0, seed=SEED)
+        result, _ = await run_sim_plate(tmp_path, 2, 20.0, seed=SEED, ideal_fixture=True)
     finally:
         for h in hogs:
             h.kill()

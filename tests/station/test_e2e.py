@@ -71,7 +71,7 @@ async def test_plate_of_eight_good_units_all_pass(tmp_path):
     ("temp-open", {"CAL_SENSOR_FAULT"}),
 ])
 async def test_each_defect_fails_with_its_code_and_the_good_unit_passes(tmp_path, defect, codes):
-    result, _ = await run_sim_plate(tmp_path, units=2, speed=20, seed=5, defects={"1": defect})
+    result, _ = await run_sim_plate(tmp_path, units=2, speed=20, seed=5, defects={"1": defect}, ideal_fixture=True)
     (bad, bad_code), (good, good_code) = outcomes(result)
     assert bad in (Outcome.FAIL, Outcome.ERROR)
     assert bad_code in codes, result.report.slots[0].failure_message
@@ -92,7 +92,7 @@ async def test_estop_mid_run_aborts_with_the_gimbal_stopped_and_calibrations_kep
         seed_previous(bay)
         captured["previous"] = [u.nvm.cal.copy() for u in bay.units]
 
-    result, bay = await run_sim_plate(tmp_path, units=3, speed=20, observers=[press], before=before)
+    result, bay = await run_sim_plate(tmp_path, units=3, speed=20, observers=[press], before=before, ideal_fixture=True)
     assert outcomes(result) == [(Outcome.ABORTED, "ESTOP")] * 3
     for axis in (bay.gimbal.outer, bay.gimbal.inner):
         assert axis.state()[1] == 0.0  # not moving
@@ -106,7 +106,7 @@ async def test_a_unit_whose_link_drops_ends_error_while_the_others_finish(tmp_pa
         return at_step(20, lambda: bay.units[0].close())
     unplug.wants_bay = True
 
-    result, _ = await run_sim_plate(tmp_path, units=3, speed=20, observers=[unplug])
+    result, _ = await run_sim_plate(tmp_path, units=3, speed=20, observers=[unplug], ideal_fixture=True)
     got = outcomes(result)
     assert got[0] == (Outcome.ERROR, "LINK_LOST"), result.report.slots[0].failure_message
     assert got[1:] == [(Outcome.PASS, None)] * 2
@@ -134,7 +134,8 @@ async def test_operator_abort_restores_previous_calibration(tmp_path):
 
     runs.Engine = Spy
     try:
-        result, bay = await run_sim_plate(tmp_path, units=2, speed=20, observers=[abort_obs], before=before)
+        result, bay = await run_sim_plate(tmp_path, units=2, speed=20, observers=[abort_obs], before=before,
+                                          ideal_fixture=True)
     finally:
         runs.Engine = orig
     assert outcomes(result) == [(Outcome.ABORTED, "ABORTED")] * 2
@@ -170,7 +171,7 @@ async def test_pause_waits_at_a_checkpoint_and_stop_ends_at_the_next(tmp_path):
 
     runs.Engine = Spy
     try:
-        result, _ = await run_sim_plate(tmp_path, units=1, speed=20, observers=[obs])
+        result, _ = await run_sim_plate(tmp_path, units=1, speed=20, observers=[obs], ideal_fixture=True)
     finally:
         runs.Engine = orig
     assert seen == {"paused_state": "paused", "moved_on": False}

@@ -141,11 +141,13 @@ async def test_a_drive_alarm_keeps_its_code_and_refuses_the_next_plate(tmp_path)
 
     from fixtures.bay import BaySettings, SimBay
     from station.engine.runner import StationInfo
+    from station.fixture_use import FixtureUse
     from station.recipes.compiler import compile_recipe
     from station.runs import BayEndpoints, run_plate
 
     recipe = fast_recipe(tmp_path)
-    result, bay = await run_sim_plate(tmp_path, units=2, speed=10, observers=[trip], recipe=recipe)
+    result, bay = await run_sim_plate(tmp_path, units=2, speed=10, observers=[trip], recipe=recipe,
+                                      ideal_fixture=True)
     for s in result.report.slots:
         assert (s.outcome, s.failure_code) == ("ERROR", "GIMBAL_DRIVE_FAULT"), s.failure_message
         assert "alarm 7 (DRIVE_FAULT)" in s.failure_message and "stays latched" in s.failure_message
@@ -155,11 +157,12 @@ async def test_a_drive_alarm_keeps_its_code_and_refuses_the_next_plate(tmp_path)
 
     # the engine itself refuses too (defence in depth below the CLI's check): nothing written to the drives
     plan, _ = compile_recipe(recipe)
-    async with SimBay(BaySettings(units=1, speed=10, modbus_port=0)) as bay2:
+    async with SimBay(BaySettings(units=1, speed=10, modbus_port=0, ideal_fixture=True)) as bay2:
         bay2.gimbal.inner.raise_fault()
         ep = bay2.endpoints()
         endpoints = BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", [ep["units"][0]["port"]])
-        res = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, time_scale=10)
+        res = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, time_scale=10,
+                              fixture=FixtureUse())
         (slot,) = res.report.slots
         # the gimbal monitor or the engine's own read sees it first: either way the drive's code is named
         assert slot.failure_code in ("GIMBAL_LATCHED", "GIMBAL_DRIVE_FAULT"), slot.failure_message

@@ -22,6 +22,7 @@ from fixtures.bay import BaySettings, SimBay
 from station.analyze_cmd import analyze_command
 from station.devices.port_lock import PortLock
 from station.engine.runner import StationInfo
+from station.fixture_use import FixtureUse
 from station.mcap_reader import read_run
 from station.recipes.compiler import compile_recipe
 from station.results import Outcome
@@ -51,12 +52,13 @@ async def _plate(tmp_path, bay, ports, serials, speed=10, recipe=STANDARD, write
     plan, _ = compile_recipe(recipe)
     ep = bay.endpoints()
     return await run_plate(plan, BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", ports, serials),
-                           StationInfo(operator="pytest"), tmp_path, writer, time_scale=speed)
+                           StationInfo(operator="pytest"), tmp_path, writer, time_scale=speed,
+                           fixture=FixtureUse())  # about preflight, not the fixture: the bays are ideal
 
 
 @pytest.mark.parametrize("how", ["missing", "locked", "flocked"])
 async def test_a_port_that_cannot_be_had_ends_the_plate_before_anything_moves(tmp_path, how):
-    async with SimBay(BaySettings(units=1, speed=10, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=1, speed=10, modbus_port=0, ideal_fixture=True)) as bay:
         port, serial_no = bay.units[0].port.path, bay.units[0].serial
         held = None
         if how == "missing":
@@ -83,7 +85,7 @@ async def test_a_port_that_cannot_be_had_ends_the_plate_before_anything_moves(tm
 
 async def test_a_mismatched_slot_is_recorded_and_the_others_go_on(tmp_path, capsys):
     store = RecordStore(f"sqlite:///{tmp_path}/records.sqlite")
-    async with SimBay(BaySettings(units=2, speed=10, seed=2, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=10, seed=2, modbus_port=0, ideal_fixture=True)) as bay:
         ports = [u.port.path for u in bay.units]
         good, other = bay.units[0].serial, bay.units[1].serial
         result = await _plate(tmp_path, bay, ports, [good, "NTA7777777"], writer=store)
@@ -107,7 +109,7 @@ async def test_a_mismatched_slot_is_recorded_and_the_others_go_on(tmp_path, caps
 async def test_the_refuse_option_ends_the_whole_plate_before_anything_moves_or_changes(tmp_path):
     recipe = tmp_path / "refuse.toml"
     recipe.write_text(STANDARD.read_text() + '\n[plate]\non_preflight_failure = "refuse"\n')
-    async with SimBay(BaySettings(units=2, speed=10, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=10, modbus_port=0, ideal_fixture=True)) as bay:
         ports = [u.port.path for u in bay.units]
         result = await _plate(tmp_path, bay, ports, [bay.units[0].serial, "NTA7777777"], recipe=recipe)
         nothing_moved(bay)
@@ -239,7 +241,7 @@ async def test_analyze_says_aborted_and_truncated_and_exits_non_zero(tmp_path, c
 
     runs.Engine = Spy
     try:
-        result, _ = await run_sim_plate(tmp_path, units=1, speed=10, observers=[abort_obs])
+        result, _ = await run_sim_plate(tmp_path, units=1, speed=10, observers=[abort_obs], ideal_fixture=True)
     finally:
         runs.Engine = orig
     assert outcomes(result) == [(Outcome.ABORTED, "ABORTED")]
@@ -267,7 +269,7 @@ async def test_runs_on_separate_ports_do_not_lock_each_other(tmp_path):
     """The lock is per port: two drivers in one process on two ports open side by side."""
     from station.devices.unit import UnitDriver, UnitPortInUse
 
-    async with SimBay(BaySettings(units=2, speed=5, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=5, modbus_port=0, ideal_fixture=True)) as bay:
         a, b = (UnitDriver(u.port.path, time_scale=5) for u in bay.units)
         async with a, b:
             assert (await a.identify()).serial != (await b.identify()).serial

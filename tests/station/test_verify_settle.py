@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from fixtures.bay import BaySettings, SimBay
 from station import calib
 from station.engine.runner import StationInfo
+from station.fixture_use import FixtureUse
 from station.mcap_reader import read_run, unit_recording
 from station.protocol.messages import TICK_HZ
 from station.recipes.compiler import compile_recipe
@@ -47,13 +48,13 @@ async def test_level_verification_waits_for_the_filter_after_the_last_calibratio
     kinds = [type(s).__name__ for s in plan.steps]
     i = len(kinds) - 1 - kinds[::-1].index("Calibrate")
     assert kinds[i + 1:i + 3] in (["VerifyPose", "Save"], ["Checkpoint", "VerifyPose"]), kinds[i:]
-    settings = BaySettings(units=2, speed=SPEED, seed=1, serials=SERIALS, modbus_port=0)
+    settings = BaySettings(units=2, speed=SPEED, seed=1, serials=SERIALS, modbus_port=0, ideal_fixture=True)
     async with SimBay(settings) as bay:
         ep = bay.endpoints()
         endpoints = BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", [u["port"] for u in ep["units"]],
                                  SERIALS)
         result = await run_plate(plan, endpoints, StationInfo(operator="pytest"), tmp_path, time_scale=SPEED,
-                                  clock=bay.clock)
+                                  clock=bay.clock, fixture=FixtureUse())  # about the filter: an ideal fixture
     run = read_run(result.mcap_path)
     for slot in result.report.slots:
         rec = unit_recording(run, slot.serial)

@@ -43,8 +43,9 @@ SPEED = 10  # at 20 a machine loaded by other test runs sometimes starves the li
 async def _plates(root: Path, store: RecordStore) -> None:
     (root / "plate1").mkdir()
     (root / "plate2").mkdir()
-    await run_sim_plate(root / "plate1", units=4, speed=SPEED, seed=7, defects={"1": "gyro-bias"}, writer=store)
-    await run_sim_plate(root / "plate2", units=2, speed=SPEED, seed=7, writer=store)
+    await run_sim_plate(root / "plate1", units=4, speed=SPEED, seed=7, defects={"1": "gyro-bias"}, writer=store,
+                        ideal_fixture=True)
+    await run_sim_plate(root / "plate2", units=2, speed=SPEED, seed=7, writer=store, ideal_fixture=True)
 
 
 def _make(root: Path) -> RecordsData:
