@@ -53,6 +53,7 @@ class UnitRecording:
     # slot. The true orientations then come from the model: pass 2's targets and verification's expectations.
     fixture: dict | None = None
     slot: int | None = None
+    written_cal: dict[str, list[float]] | None = None  # the case-frame set the host wrote (what SAVE stores)
 
 
 @dataclass
@@ -380,6 +381,7 @@ def _health(rec: UnitRecording, st: _Stream, static: dict, jd: _Judge) -> None:
         jd("link.sample_loss", int(link.get("gaps") or 0) / expected, "1")
     jd("temperature", float("nan") if st.temp_open else float(st.temp_c.mean()), "degC")
     if rec.stored_cal is not None:
+        want = rec.written_cal or rec.unit_cal  # a case-frame run stores what the host wrote
         same = all(k in rec.stored_cal and np.array_equal(np.float32(rec.stored_cal[k]), np.float32(v))
-                   for k, v in rec.unit_cal.items())
+                   for k, v in want.items())
         jd("readback.match", 1.0 if same else 0.0, "")

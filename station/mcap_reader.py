@@ -152,8 +152,15 @@ def unit_recording(run: RunRecording, serial: str) -> UnitRecording:
     links = run.events(base + LINK)
     link = {k: v for k, v in links[-1].items() if k != "t"} if links else {}
     windows = [_window(e) for e in run.events(base + WINDOWS)]
+    start = run.start or {}
+    fixture = start.get("fixture")  # a case-frame run's model (station.engine.documents.Start)
+    slot = next((u.get("slot") for u in start.get("units") or [] if u.get("serial") == serial), None)
+    if slot is None:  # a slot with no scanned serial: its result names the slot
+        slot = next((e.get("slot") for e in run.events(f"unit/{serial}/result") if e.get("slot") is not None), None)
     return UnitRecording(serial, _samples(run.topics.get(base + SAMPLES, {})), windows, cals.get("unit", {}),
-                         cals.get("stored"), cals.get("previous"), link)
+                         cals.get("stored"), cals.get("previous"), link,
+                         fixture=None if fixture is None else fixture.get("model"), slot=slot,
+                         written_cal=cals.get("case"))
 
 
 def unit_recordings(run: RunRecording) -> list[UnitRecording]:

@@ -26,6 +26,9 @@ class Start:
     software_version: str
     fixture_id: str
     units: list[dict]  # slot, serial, port
+    # a case-frame run's fixture model: {"model": station.calib.fixture.FixtureModel's dict, "version", "source"},
+    # so that `station analyze` recomputes the case-frame matrix from the recording alone; None: fixture frame
+    fixture: dict | None = None
     kind: Literal["start"] = "start"
 
 

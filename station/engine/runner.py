@@ -322,7 +322,9 @@ class Engine:
              "limits": {k: {"low": v.low, "high": v.high, "unit": v.unit} for k, v in p.limits.items()},
              "checks": dict(p.settings)},
             i.software_version, i.fixture_id,
-            [{"slot": s.slot, "serial": s.expected_serial, "port": s.port} for s in self.slots]))
+            [{"slot": s.slot, "serial": s.expected_serial, "port": s.port} for s in self.slots],
+            None if (fx := getattr(self, "fixture", None)) is None else
+            {"model": fx.model, "version": fx.version, "source": fx.source}))
         from station.mcap_recorder import IO, IO_KEYS
 
         self.bus.emit(docs.Descriptor(IO, IO, IO_KEYS, source="unit drivers"))

@@ -350,7 +350,8 @@ class UnitSteps:
         fx = self.fixture
         return analysis.UnitRecording(slot.name, slot.samples(), list(slot.windows), slot.unit_cal or {},
                                       slot.stored_cal, slot.previous_cal, link_summary(slot.driver),
-                                      fixture=None if fx is None else fx.model, slot=slot.slot)
+                                      fixture=None if fx is None else fx.model, slot=slot.slot,
+                                      written_cal=slot.written_cal)
 
     async def save(self) -> None:
         await self._each(self._judge)
@@ -438,7 +439,7 @@ class UnitSteps:
     def _emit_result(self, slot: UnitSlot) -> None:
         self._reported.add(slot.name)
         self._emit(slot, "result", [{"outcome": slot.outcome, "failure_code": slot.failure_code,
-                                     "failure_message": slot.failure_message}])
+                                     "failure_message": slot.failure_message, "slot": slot.slot}])
 
     def _emit(self, slot: UnitSlot, topic: str, events: list[dict]) -> None:
         if not events:

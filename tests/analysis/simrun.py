@@ -133,7 +133,9 @@ async def _calibrate(bay, clients, starts, windows, phase, face):
 async def run_station(units: int = 2, speed: float = 40, seed: int = 21, defects: dict | None = None,
                       save: bool = True, steps=STEPS) -> tuple[list[UnitRecording], list[dict]]:
     """The recordings of every unit and the simulator's truth for each."""
-    async with SimBay(BaySettings(units=units, speed=speed, seed=seed, defects=defects or {})) as bay:
+    # about the analysis, not the fixture: the ideal one (exact axes, a level base)
+    settings = BaySettings(units=units, speed=speed, seed=seed, defects=defects or {}, ideal_fixture=True)
+    async with SimBay(settings) as bay:
         clients = [UnitClient(u.port.path) for u in bay.units]
         starts = [spy_capture_starts(u) for u in bay.units]
         windows: list[list[Window]] = [[] for _ in clients]

@@ -36,6 +36,10 @@ async def test_plate_of_eight_good_units_all_pass(tmp_path):
     result, bay = await run_sim_plate(tmp_path, units=8, speed=10, seed=3, writer=store)
     assert outcomes(result) == [(Outcome.PASS, None)] * 8, [s.failure_message for s in result.report.slots]
     assert result.report.exit_status == "success"
+    # the default fixture is realistic (drawn from the seed: sim-3); with no model yet it was characterised
+    # first, stored, and every unit calibrated in its case frame with it
+    assert store.latest_fixture_model("sim-3")["version"] == 1
+    assert {s.notes[0] for s in result.report.slots} == {"fixture model v1 from records store (sim-3)"}
     # the stored calibration is what was computed, and close to the truth
     for slot, unit in zip(result.report.slots, bay.units, strict=True):
         truth = bay.truth(unit.serial)
