@@ -38,6 +38,33 @@ async def test_run_sim_json_passes_and_a_defect_fails(tmp_path):
     assert rc == 0
     rc, out, _ = await station("analyze", res["mcap"], "--json")
     assert rc == 0, out
+    # the default fixture is realistic (sim-4, drawn from --seed 4) and had no model: characterised first, stored
+    assert "fixture sim-4 has no model" in err and "characterised in" in err and "stored as v1" in err
+    assert good["notes"][0] == "fixture model v1 from records store (sim-4)"
+    rc, out, _ = await station("fixture", "show", "--fixture-id", "sim-4", "--data-dir", str(tmp_path), "--json")
+    assert rc == 0, out
+    # the next run on the same fixture takes the stored model; it does not characterise again
+    rc, out, err = await station("run", "--recipe", str(STANDARD), "--sim", "1", "--speed", "20", "--seed", "4",
+                                 "--json", "--data-dir", str(tmp_path))
+    assert rc == 0, err
+    assert "characteris" not in err and json.loads(out)["units"][0]["notes"][0].startswith("fixture model v1 ")
+
+
+async def test_a_hardware_bay_with_no_fixture_model_is_refused_before_anything_moves(tmp_path):
+    # nothing listens on the gimbal's port: the refusal comes before any connection is tried
+    rc, _, err = await station("run", "--recipe", str(STANDARD), "--gimbal", "tcp://127.0.0.1:9", "--unit",
+                               "/dev/null", "--fixture-id", "FX-7", "--data-dir", str(tmp_path), timeout=60)
+    assert rc == 2, err
+    line = err.strip().splitlines()[-1]
+    assert "fixture FX-7 has no fixture model" in line and "station fixture characterise" in line, err
+
+
+async def test_the_ideal_fixture_needs_no_model(tmp_path):
+    rc, out, err = await station("run", "--recipe", str(STANDARD), "--sim", "1", "--speed", "20", "--ideal-fixture",
+                                 "--json", "--data-dir", str(tmp_path))
+    assert rc == 0, err
+    assert "characteris" not in err
+    assert json.loads(out)["units"][0]["notes"][0].startswith("no fixture model: calibrated in the case frame")
 
 
 async def test_recipe_check_and_a_broken_recipe(tmp_path):
