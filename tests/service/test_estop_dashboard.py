@@ -20,12 +20,18 @@ from tests.web.live import live_dashboard
 
 pytestmark = pytest.mark.timeout(240)
 ESTOP = 5
+IDEAL_MODEL = {"level_x_deg": 0.0, "level_y_deg": 0.0, "outer_offset_deg": 0.0, "inner_offset_deg": 0.0,
+               "nonorth_deg": 0.0, "mounts_deg": {"0": [0.0, 0.0, 0.0], "1": [0.0, 0.0, 0.0]}}
 
 
 def _config(tmp_path, sim, base: str, token: str):
     recipe = fast_recipe(tmp_path)
     units = ", ".join(f'"{p}"' for p in sim.unit_ports)
     path = tmp_path / "station.toml"
+    (tmp_path / "st-x").mkdir()
+    with RecordStore(f"sqlite:///{tmp_path / 'st-x' / 'records.sqlite'}") as store:  # the station's own
+        # about the e-stop: the bay's ideal fixture, modelled as such by a technician
+        store.add_fixture_model("bay-1", IDEAL_MODEL, "tess")
     path.write_text(f'[station]\nname = "st-x"\ndata_dir = "{tmp_path / "st-x"}"\nrecipe = "{recipe}"\n'
                     f'speed = 6.0\nshutdown_grace_s = 0\n'
                     f'[dashboard]\nurl = "{base}"\ntoken = "{token}"\nheartbeat_s = 0.2\n'
@@ -57,7 +63,7 @@ async def _settled(client: httpx.Client, cid: str) -> dict:
 
 async def test_serve_refuses_a_latched_gimbal_until_a_technician_resets_it_from_the_dashboard(tmp_path):
     web = RecordStore(f"sqlite:///{tmp_path / 'dashboard.sqlite'}")
-    async with station_sim("--units", "2", "--speed", "6", "--seed", "7") as sim:
+    async with station_sim("--units", "2", "--speed", "6", "--seed", "7", "--ideal-fixture") as sim:
         m = sim.master()
         with live_dashboard(web) as (base, _app):
             tokens = {u: web.create_api_token(u, "tests", actor="test") for u in ("tess", "olga", "quinn")}

@@ -20,9 +20,11 @@ from tests.service.helpers import station_toml, wait_for
 from tests.web.live import live_dashboard
 
 pytestmark = pytest.mark.timeout(240)
-FIXTURE = "sim-bay-1"  # a simulated bay's default fixture id
+FIXTURE = "sim-1"  # the simulated bay's fixture: the realistic one drawn from its seed, 1
+# a model of both slots, so the service does not characterise the fixture at start
 MODEL = {"level_x_deg": 0.0, "level_y_deg": 0.05, "outer_offset_deg": 0.02, "inner_offset_deg": -0.01,
-         "nonorth_deg": 0.01, "mounts_deg": {"0": [0.1, -0.2, 0.3]}, "reference_units": {"REF1": [0.0, 0.0, 0.0]}}
+         "nonorth_deg": 0.01, "mounts_deg": {"0": [0.1, -0.2, 0.3], "1": [0.0, 0.1, 0.0]},
+         "reference_units": {"REF1": [0.0, 0.0, 0.0]}}
 
 
 def _store(path, hours_ago: float = 0.0) -> RecordStore:

@@ -57,7 +57,26 @@ async def test_a_csv_queue_is_shared_by_two_bays_and_every_serial_runs_once(tmp_
     assert all(b.state == "idle" and b.plates_done == 0 for b in svc2.bays.values())
     await svc2.shutdown(grace_s=0)
     assert sum(len(v) for v in outcomes(store).values()) == 6
+    # each simulated bay's realistic fixture (drawn from its seed) was characterised at the first start, once
+    assert {fid: len(store.fixture_models(fid)) for fid in ("sim-1", "sim-2")} == {"sim-1": 1, "sim-2": 1}
     store.close()
+
+
+async def test_a_hardware_bay_with_no_fixture_model_refuses_plates_and_says_why(tmp_path):
+    path = tmp_path / "station.toml"
+    path.write_text(f'[station]\nname = "st-h"\ndata_dir = "{tmp_path / "st-h"}"\n'
+                    f'recipe = "{station_toml(tmp_path, "x", {}).parent / "nt-ars-fast.toml"}"\n'
+                    '[[bay]]\nname = "bay-1"\ngimbal = "tcp://127.0.0.1:9"\nunits = ["/dev/null"]\n'
+                    "fixture_check = false\n")
+    svc = await StationService(load_config(path)).start()
+    try:
+        ack = await svc.execute({"id": "h", "type": "start", "bay": "bay-1", "serials": ["NTH0000001"]})
+        assert not ack["ok"], ack
+        assert "fixture bay-1 has no fixture model" in ack["message"], ack
+        assert "station fixture characterise" in ack["message"], ack
+        assert svc.bays["bay-1"].state == "idle" and svc.bays["bay-1"].plates_done == 0
+    finally:
+        await svc.shutdown(grace_s=0)
 
 
 async def test_commands_are_checked_and_refusals_say_why(tmp_path):
