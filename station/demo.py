@@ -28,6 +28,9 @@ def add_demo_parser(sub) -> None:
     d.add_argument("--rest", type=float, default=15.0,
                    help="wall seconds the bay rests between automatic batches (time to start one by hand)")
     d.add_argument("--no-feed", action="store_true", help="no automatic batches: runs start from the pages")
+    d.add_argument("--ideal-fixture", action="store_true",
+                   help="an ideal fixture (exact axes, a level base) instead of the realistic one, which the demo "
+                        "characterises once at its first start")
     d.add_argument("--recipe", default=str(Path(__file__).resolve().parent.parent / "recipes/nt-ars-standard.toml"))
     d.set_defaults(func=demo_command)
 
@@ -103,8 +106,12 @@ async def run_demo(args, ready=None) -> int:
                                shutdown_grace_s=0),
         dashboard=DashboardSection(url=url, token=station_token(store), heartbeat_s=1.0),
         queue=QueueSection(),
-        bay=[BayConfig(name="bay-1", sim=SimBayConfig(units=args.units, seed=7, defects={str(args.units): "noisy"}))])
+        bay=[BayConfig(name="bay-1", sim=SimBayConfig(units=args.units, seed=7, defects={str(args.units): "noisy"},
+                                                      ideal_fixture=args.ideal_fixture))])
     service = StationService(cfg, writer=store, sim_factory=start_sim_bay)
+    # the realistic fixture (sim-7) has no model at the first start: the service characterises it (about 80 s
+    # simulated, under a minute of wall time) and stores it in ./var/demo, so later starts go straight on
+    print(f"NT-ARS calibration demo: dashboard on {url}; starting the bay", file=sys.stderr, flush=True)
     await service.start()
     _print_banner(url, creds, args)
     feeder = None if args.no_feed else asyncio.create_task(
