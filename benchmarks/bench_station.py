@@ -90,7 +90,11 @@ async def _fixture_plate(tmp: Path, speed: float, seed: int, fixture_seed: int, 
 
     text = STANDARD.read_text(encoding="utf-8")
     path = tmp / f"standard-{frame}.toml"
-    path.write_text(text + f'\n[calibration]\nframe = "{frame}"\n', encoding="utf-8")
+    # the standard recipe has its [calibration] table (frame = "case" by default): set its frame
+    text = re.sub(r'(?m)^frame = "(case|fixture)"', f'frame = "{frame}"', text)
+    if "[calibration]" not in text:
+        text += f'\n[calibration]\nframe = "{frame}"\n'
+    path.write_text(text, encoding="utf-8")
     plan, _ = compile_recipe(path)
     settings = BaySettings(units=units, speed=speed, seed=seed, modbus_port=0, fixture_seed=fixture_seed)
     async with SimBay(settings) as bay:
@@ -138,8 +142,9 @@ async def accuracy(plates: int, speed: float, optimise: bool = True) -> dict:
     failures: list[str] = []
     for seed in range(1, plates + 1):
         with tempfile.TemporaryDirectory() as tmp:
+            # against the ideal fixture's truth, as before fixture models (the case frame: case_accuracy)
             result, bay = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=100 + seed,
-                                              recipe=recipe_with(optimise, Path(tmp)))
+                                              recipe=recipe_with(optimise, Path(tmp)), ideal_fixture=True)
         for slot, unit in zip(result.report.slots, bay.units, strict=True):
             outcomes.append(str(slot.outcome))
             if slot.outcome != "PASS":
@@ -183,7 +188,9 @@ async def cycle(speed: float, optimise: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         recipe = recipe_with(optimise, Path(tmp))
         plan = compile_recipe(recipe)[0]
-        result, _ = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=7, observers=[recorder], recipe=recipe)
+        # the cycle alone: no characterisation of a fresh fixture before it
+        result, _ = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=7, observers=[recorder], recipe=recipe,
+                                        ideal_fixture=True)
     wall = time.monotonic() - wall
     begins = {i: t for i, _, p, t in times if p == "begin"}
     kinds = {i: k for i, k, _, _ in times}

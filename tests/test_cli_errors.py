@@ -28,6 +28,7 @@ def closed_port() -> int:
 def make_files(tmp: Path) -> None:
     (tmp / "garbage.bin").write_bytes(b"\x00\x01 not a recording, not a recipe \xff" * 10)
     (tmp / "station.toml").write_text("[station\nname = 1\n")
+    (tmp / "model.json").write_text('{"level_x_deg": 0.0, "mounts_deg": {"0": [0.0, 0.0, 0.0]}}')  # a fixture model
 
 
 def cases(tmp: Path, refused: int, busy: int) -> list[tuple[list[str], str]]:
@@ -40,7 +41,11 @@ def cases(tmp: Path, refused: int, busy: int) -> list[tuple[list[str], str]]:
         # run: recipe, gimbal URL and reachability, units, values
         ([STATION, "run", "--recipe", gone + ".toml", "--sim", "1"], "cannot read the file"),
         ([*run, "--gimbal", "http://10.0.0.5/", "--unit", tty], "gimbal URL must be"),
-        ([*run, "--gimbal", f"tcp://127.0.0.1:{refused}", "--unit", tty], "does not answer"),
+        ([*run, "--gimbal", f"tcp://127.0.0.1:{refused}", "--unit", tty], "station fixture characterise"),
+        ([*run, "--gimbal", f"tcp://127.0.0.1:{refused}", "--unit", tty, "--fixture-model", str(tmp / "model.json")],
+         "does not answer"),
+        ([*run, "--gimbal", f"tcp://127.0.0.1:{refused}", "--unit", tty, "--fixture-model", str(garbage)],
+         "--fixture-model"),
         ([*run, "--gimbal", "tcp://127.0.0.1:99999", "--unit", tty], "out of range"),
         ([*run, "--gimbal", f"rtu://{tmp}/no-such-rs485", "--unit", tty], "no such serial port"),
         ([*run, "--gimbal", f"tcp://127.0.0.1:{refused}"], "needs at least one --unit"),

@@ -26,6 +26,7 @@ import sqlalchemy as sa
 
 from db.schema import runs
 from db.store import RecordStore
+from tests.station.plate import ideal_model_file
 
 BIN = Path(sys.executable).parent
 SYNC = b"\xa5\x5a"
@@ -161,7 +162,7 @@ class Sim:
 
     def __init__(self, units: int, speed: str, seed: int = 1, transport: str = "socket") -> None:
         self.p = subprocess.Popen([str(BIN / "station-sim"), "--units", str(units), "--speed", speed, "--seed",
-                                   str(seed), "--transport", transport, "--modbus-port", "0"],
+                                   str(seed), "--transport", transport, "--modbus-port", "0", "--ideal-fixture"],
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             ready, _, _ = select.select([self.p.stdout], [], [], 60)
@@ -176,7 +177,9 @@ class Sim:
         self.serials = [u["serial"] for u in ep["units"]]
 
     def args(self) -> list[str]:
-        return ["--gimbal", self.gimbal, *[a for port in self.ports for a in ("--unit", port)]]
+        # about faults, not the fixture: the ideal one, and the station told so (tests/station/plate.py)
+        return ["--gimbal", self.gimbal, *[a for port in self.ports for a in ("--unit", port)],
+                "--fixture-model", ideal_model_file()]
 
     def stop(self) -> None:
         if self.p.poll() is None:

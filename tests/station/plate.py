@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import os
+import tempfile
 from pathlib import Path
 
 from fixtures.bay import BaySettings, SimBay
@@ -12,6 +15,18 @@ from station.runs import BayEndpoints, run_plate
 
 ROOT = Path(__file__).resolve().parents[2]
 STANDARD = ROOT / "recipes" / "nt-ars-standard.toml"
+# A separate simulator (station-sim) is hardware to the station, which calibrates in the case frame only with a
+# fixture model. Tests whose point is not the fixture start it with --ideal-fixture and give the station this
+# model of it (`--fixture-model`): exact axes, a level base, no mounting correction (the world before models)
+IDEAL_MODEL = {"level_x_deg": 0.0, "level_y_deg": 0.0, "outer_offset_deg": 0.0, "inner_offset_deg": 0.0,
+               "nonorth_deg": 0.0, "mounts_deg": {str(s): [0.0, 0.0, 0.0] for s in range(8)}}
+
+
+def ideal_model_file() -> str:
+    path = Path(tempfile.gettempdir()) / f"nt-ars-ideal-fixture-model-{os.getpid()}.json"
+    if not path.exists():
+        path.write_text(json.dumps(IDEAL_MODEL))
+    return str(path)
 
 
 def at_step(index: int, action):

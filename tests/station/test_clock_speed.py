@@ -17,7 +17,7 @@ from station.protocol.messages import TICK_HZ
 from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
 from station.results import Outcome
-from tests.station.plate import STANDARD, run_sim_plate
+from tests.station.plate import STANDARD, ideal_model_file, run_sim_plate
 from tests.station.test_cli import station
 
 pytestmark = pytest.mark.timeout(900)
@@ -94,13 +94,13 @@ async def test_against_a_separate_simulator_the_cycle_is_in_the_units_time(tmp_p
     """station-sim in its own process: the station times its waits, and the cycle, by the units' tick counters."""
     sim = await asyncio.create_subprocess_exec(str(Path(sys.executable).with_name("station-sim")), "--units", "1",
                                                "--speed", "20", "--seed", str(SEED), "--modbus-port", "0",
-                                               stdout=asyncio.subprocess.PIPE)
+                                               "--ideal-fixture", stdout=asyncio.subprocess.PIPE)
     try:
         ep = json.loads(await asyncio.wait_for(sim.stdout.readline(), 60))
         rc, out, err = await station("run", "--recipe", str(STANDARD), "--gimbal",
                                      f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", ep["units"][0]["port"],
                                      "--speed", "20", "--json", "--no-records", "--data-dir", str(tmp_path),
-                                     timeout=600)
+                                     "--fixture-model", ideal_model_file(), timeout=600)
     finally:
         sim.terminate()
         await sim.wait()

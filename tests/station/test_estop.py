@@ -17,7 +17,7 @@ from db.engine import default_url
 from db.schema import audit_events, runs
 from db.store import RecordStore
 from tests.service.helpers import fast_recipe
-from tests.station.plate import at_step, run_sim_plate
+from tests.station.plate import at_step, ideal_model_file, run_sim_plate
 from tests.station.simproc import LoggingProxy, station, station_sim
 
 pytestmark = pytest.mark.timeout(900)  # three runs and five CLI calls; slow on a loaded 2-core machine
@@ -48,13 +48,13 @@ def _store(tmp_path) -> RecordStore:
 
 async def test_an_outside_estop_stays_latched_until_a_technician_clears_it(tmp_path):
     recipe = fast_recipe(tmp_path)  # 100 Hz streams: a separate simulator keeps up on a loaded machine
-    async with station_sim("--units", "2", "--speed", "10", "--seed", "3") as sim:
+    async with station_sim("--units", "2", "--speed", "10", "--seed", "3", "--ideal-fixture") as sim:
         m = sim.master()
         proxy = await LoggingProxy(sim.host, sim.port).start()  # every write the station sends the drives
         try:
             units = [a for p in sim.unit_ports for a in ("--unit", p)]
             run_args = ("run", "--recipe", str(recipe), "--gimbal", proxy.url, *units, "--speed", "10",
-                        "--json", "--data-dir", str(tmp_path))
+                        "--json", "--data-dir", str(tmp_path), "--fixture-model", ideal_model_file())
             run = asyncio.create_task(station(*run_args))
             await _wait_for_turn(m, run)
             for axis in ("outer", "inner"):

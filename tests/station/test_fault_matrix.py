@@ -33,7 +33,7 @@ from tests.station.faultkit import (
     records,
     wait_for,
 )
-from tests.station.plate import STANDARD
+from tests.station.plate import STANDARD, ideal_model_file
 from tests.station.simproc import OutsideMaster
 
 pytestmark = pytest.mark.timeout(300)
@@ -170,6 +170,7 @@ def station_run(b: Bench, *extra: str) -> subprocess.Popen:
     with open(b.data.parent / "stderr", "ab") as err:
         return subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--speed", SPEED,
                                  "--gimbal", f"tcp://127.0.0.1:{b.link.port}", *units, "--json",
+                                 "--fixture-model", ideal_model_file(),
                                  "--data-dir", str(b.data), *(extra or serials)],
                                 stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
 
