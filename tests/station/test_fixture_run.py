@@ -71,7 +71,7 @@ def test_the_model_is_a_record_with_its_recording(characterised):
     tmp, out = characterised
     doc = json.loads(out.read_text())
     with RecordStore(f"sqlite:///{tmp / 'records.sqlite'}") as store:
-        row = store.latest_fixture_model("sim-bay-1")
+        row = store.latest_fixture_model(f"sim-{FIXTURE_SEED}")  # the simulated fixture names itself
     assert row["version"] == doc["version"] == 1 and row["made_by"]
     assert row["model"]["parameters"] == doc["parameters"]
     assert hashlib.sha256(Path(row["recording_path"]).read_bytes()).hexdigest() == row["recording_sha256"]
@@ -84,7 +84,7 @@ def test_check_passes_on_the_same_fixture_and_is_recorded(characterised, capsys)
     res = json.loads(capsys.readouterr().out)
     assert res["passed"] and res["rms_deg"] < res["criterion"]["limit_deg"] and len(res["captures"]) == 2 * 6
     with RecordStore(f"sqlite:///{tmp / 'records.sqlite'}") as store:
-        (check,) = store.fixture_checks("sim-bay-1", 5)
+        (check,) = store.fixture_checks(f"sim-{FIXTURE_SEED}", 5)
     assert check["passed"] and check["model_version"] == 1 and check["residuals"]["rms_deg"] == res["rms_deg"]
 
 

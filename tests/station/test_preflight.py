@@ -27,7 +27,7 @@ from station.mcap_reader import read_run
 from station.recipes.compiler import compile_recipe
 from station.results import Outcome
 from station.runs import BayEndpoints, run_plate
-from tests.station.plate import STANDARD, at_step, run_sim_plate
+from tests.station.plate import STANDARD, at_step, ideal_model_file, run_sim_plate
 
 BIN = Path(sys.executable).parent
 STATUS_ENABLED = 1 << 1  # docs/gimbal-registers.md
@@ -122,7 +122,8 @@ async def test_the_refuse_option_ends_the_whole_plate_before_anything_moves_or_c
 
 def _start_sim(tmp_path, units: int = 1, speed: float = 10):
     proc = subprocess.Popen([str(BIN / "station-sim"), "--units", str(units), "--speed", str(speed),
-                             "--modbus-port", "0", "--seed", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             "--modbus-port", "0", "--seed", "3", "--ideal-fixture"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE,
                             text=True)
     line = proc.stdout.readline()
     if not line:
@@ -163,7 +164,8 @@ def test_a_mismatched_serial_on_a_separate_simulator_moves_nothing(tmp_path):
         t0 = time.monotonic()
         proc = subprocess.run([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--gimbal",
                                f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", unit["port"], "--serial",
-                               "NTA7777777", "--speed", "10", "--json", "--data-dir", str(tmp_path)],
+                               "NTA7777777", "--speed", "10", "--json", "--data-dir", str(tmp_path),
+                               "--fixture-model", ideal_model_file()],
                               capture_output=True, text=True, timeout=120, env=_env(tmp_path))
         wall = time.monotonic() - t0
         after = _registers(ep)
@@ -192,7 +194,8 @@ def test_station_unit_cannot_take_the_port_of_a_running_plate(tmp_path, monkeypa
     try:
         run = subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--gimbal",
                                 f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", port, "--speed", "5",
-                                "--json", "--data-dir", str(tmp_path)], stdout=subprocess.PIPE,
+                                "--json", "--data-dir", str(tmp_path), "--fixture-model", ideal_model_file()],
+                               stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True, env=env)
         try:
             lock_file, deadline = PortLock(port).path, time.monotonic() + 60
