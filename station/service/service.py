@@ -72,12 +72,13 @@ class StationService:
                 endpoints = BayEndpoints(b.gimbal, list(b.units))
             self.bays[b.name] = bay = BayController(b.name, ctx, endpoints, sim, b.plate_size, b.accepts_batch,
                                                     b.fixture_id)
-            if sim is not None:
-                await self._characterise_sim(bay, sim)
             if b.fixture_check_required:
                 bay.fixture_gate = FixtureGate(getattr(self.writer, "local", self.writer), bay.fixture_id,
                                                b.check_interval_h)
                 bay.check_fixture()  # the operator's screen says at once when a check is due
+        # simulated fixtures with no model yet: characterised first, all bays at once
+        await asyncio.gather(*(self._characterise_sim(bay, bay.sim) for bay in self.bays.values()
+                               if bay.sim is not None))
         if self.cfg.dashboard is not None:
             self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name)
         self._tasks = [asyncio.create_task(self._report_loop(), name="report"),
