@@ -77,8 +77,9 @@ async def accuracy(plates: int, speed: float, optimise: bool = True) -> dict:
     failures: list[str] = []
     for seed in range(1, plates + 1):
         with tempfile.TemporaryDirectory() as tmp:
+            # against the ideal fixture's truth, as before fixture models (the case frame: case_accuracy)
             result, bay = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=100 + seed,
-                                              recipe=recipe_with(optimise, Path(tmp)))
+                                              recipe=recipe_with(optimise, Path(tmp)), ideal_fixture=True)
         for slot, unit in zip(result.report.slots, bay.units, strict=True):
             outcomes.append(str(slot.outcome))
             if slot.outcome != "PASS":
@@ -122,7 +123,9 @@ async def cycle(speed: float, optimise: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         recipe = recipe_with(optimise, Path(tmp))
         plan = compile_recipe(recipe)[0]
-        result, _ = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=7, observers=[recorder], recipe=recipe)
+        # the cycle alone: no characterisation of a fresh fixture before it
+        result, _ = await run_sim_plate(Path(tmp), units=8, speed=speed, seed=7, observers=[recorder], recipe=recipe,
+                                        ideal_fixture=True)
     wall = time.monotonic() - wall
     begins = {i: t for i, _, p, t in times if p == "begin"}
     kinds = {i: k for i, k, _, _ in times}

@@ -54,6 +54,7 @@ class BayStatus(_Strict):
     elapsed_s: float | None = Field(None, ge=0)  # on the fixture's clock
     expected_s: float | None = Field(None, ge=0)  # the recipe's predicted cycle time
     last_cycle_s: float | None = Field(None, ge=0)  # the last plate's cycle, on the fixture's clock
+    last_expected_s: float | None = Field(None, ge=0)  # the last plate's own prediction
     slots: list[SlotStatus] = Field(default_factory=list, max_length=64)
     alarms: list[Alarm] = Field(default_factory=list, max_length=50)
     changed_at: float = 0.0  # UNIX seconds of the last state or step change (for the live-delay figure)

@@ -60,6 +60,7 @@ class LastPlate:
     reason: str | None = None
     ended: float | None = None
     cycle_s: float | None = None  # on the fixture's clock (the report's sim_seconds)
+    expected_s: float | None = None  # that plate's prediction (its plan's settles from the run's fixture model)
 
 
 class BayController:
@@ -69,7 +70,8 @@ class BayController:
         self.endpoints = endpoints  # BayEndpoints of a hardware bay
         self.sim = sim  # fixtures.bay.SimBay of a simulated bay (swaps the plate in `load`)
         self.plate_size, self.accepts_batch = plate_size, accepts_batch
-        self.fixture_id = fixture_id or (f"sim-{name}" if sim is not None else name)
+        # a simulated bay's fixture names itself (sim-K: drawn from seed K), so no model is applied to another one
+        self.fixture_id = fixture_id or (getattr(sim, "fixture_id", f"sim-{name}") if sim is not None else name)
         self.state = "idle"
         self.engine = None
         self.prediction = None  # the running plate's: its plan's settles from the run's fixture model
@@ -86,6 +88,7 @@ class BayController:
         self.fixture_gate = None  # station.service.fixture_gate.FixtureGate when the bay needs fixture checks
         self.holding = False  # the last plate is the operator's until she clears it: no queued work meanwhile
         self.operator_abort = False  # this plate was aborted by a person (not a fault or a shutdown)
+        self._fixture = None  # the plate's station.fixture_use.FixtureUse (None: a fixture-frame recipe)
 
     # ---- control ---------------------------------------------------------------------------------------
     def start(self, serials: list[str | None], operator: str, batch_id: str | None = None,
@@ -106,6 +109,7 @@ class BayController:
         refused = self._refused(named)
         if refused:
             raise ValueError("; ".join(refused))
+        self._fixture = self.resolve_fixture()  # FixtureModelMissing (a ValueError): refused, nothing moved
         self.serials, self.operator, self.batch_id, self.command_id = serials, operator, batch_id, command_id
         self.last = LastPlate()
         self.holding = self.operator_abort = False  # a new plate is letting go of the last one
@@ -127,7 +131,8 @@ class BayController:
             raise BayBusy(f"{self.name} is {self.state}; a plate can be cleared only when the bay is idle")
         self.holding = self.operator_abort = False
         self.serials = []
-        self.last = LastPlate(ended=self.last.ended, cycle_s=self.last.cycle_s)  # the line keeps its cycle time
+        # the line keeps the last cycle time
+        self.last = LastPlate(ended=self.last.ended, cycle_s=self.last.cycle_s, expected_s=self.last.expected_s)
         self._touch()
 
     def stop(self) -> None:
@@ -176,6 +181,25 @@ class BayController:
         cleared = [a.axis for a in before.latched]
         return (f"reset {self.name}: cleared {' and '.join(cleared)} (drives read clear again)" if cleared
                 else f"reset {self.name}: the gimbal held no latch") + override
+
+    def resolve_fixture(self):
+        """The fixture model this bay's plates calibrate with (station.fixture_use.resolve, over every slot of the
+        bay); an ideal simulated fixture needs none. Raises FixtureModelMissing when the store has none."""
+        from station.fixture_use import FixtureUse, resolve
+
+        given = FixtureUse() if self.sim is not None and getattr(self.sim, "ideal_fixture", False) else None
+        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        return resolve(self.ctx.plan, self.fixture_id, store, given, range(self.plate_size))
+
+    def model_refusal(self) -> str | None:
+        """Why a plate cannot start for want of a fixture model, or None."""
+        from station.fixture_use import FixtureModelMissing
+
+        try:
+            self.resolve_fixture()
+        except FixtureModelMissing as exc:
+            return f"{self.name} refuses to start: {exc}"
+        return None
 
     def check_fixture(self) -> str | None:
         """Before a plate: a bay whose fixture check is due or failed faults (FIXTURE_CHECK_*) and refuses,
@@ -287,7 +311,7 @@ class BayController:
             self._set_state("running")
             result = await run_plate(plan, endpoints, info, ctx.data_dir, ctx.writer, time_scale=ctx.speed,
                                      observers=[self._observer], on_engine=self._on_engine,
-                                     clock=self.sim.clock if self.sim is not None else None)
+                                     clock=self.sim.clock if self.sim is not None else None, fixture=self._fixture)
             ctx.journal.end(self.name)  # the records are stored (or queued for the central store)
             self._finished(result)
         except Exception as exc:
@@ -336,7 +360,7 @@ class BayController:
               "failure_code": s.failure_code, "reason": s.failure_message, "run_id": str(result.run_ids[s.slot]),
               **explain_dict(s.failure_code, s.measurements)}
              for i, s in enumerate(rep.slots)], rep.exit_status, rep.reason, time.time(),
-            round(rep.sim_seconds, 2))
+            round(rep.sim_seconds, 2), round((self.prediction or self.ctx.prediction).total, 2))
         if rep.exit_status == "error":
             self._fault("RUN_ERROR", rep.reason)
         elif any(s.failure_code == "ESTOP" for s in rep.slots):
@@ -380,7 +404,8 @@ class BayController:
         return {"bay": self.name, "state": state, "run_uid": e.run_uid if e is not None else None,
                 "recipe": self.ctx.plan.recipe_name, "operator": self.operator, "step": self.step,
                 "progress": round(progress, 4), "elapsed_s": round(elapsed, 2) if elapsed is not None else None,
-                "expected_s": round(pred.total, 2), "last_cycle_s": self.last.cycle_s, "slots": slots,
+                "expected_s": round(pred.total, 2), "last_cycle_s": self.last.cycle_s,
+                "last_expected_s": self.last.expected_s, "slots": slots,
                 "alarms": list(self.alarms)[-50:],
                 "changed_at": self.changed_at, "plate_size": self.plate_size,
                 "holding": self.holding, "last_exit": self.last.exit_status if e is None else None,

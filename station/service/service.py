@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sys
 import time
 
 from station import __version__
@@ -75,12 +76,32 @@ class StationService:
                 bay.fixture_gate = FixtureGate(getattr(self.writer, "local", self.writer), bay.fixture_id,
                                                b.check_interval_h)
                 bay.check_fixture()  # the operator's screen says at once when a check is due
+        # simulated fixtures with no model yet: characterised first, all bays at once
+        await asyncio.gather(*(self._characterise_sim(bay, bay.sim) for bay in self.bays.values()
+                               if bay.sim is not None))
         if self.cfg.dashboard is not None:
             self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name)
         self._tasks = [asyncio.create_task(self._report_loop(), name="report"),
                        asyncio.create_task(self._feed_loop(), name="feed")]
         log.info("station %s: %d bays, recipe %s", self.name, len(self.bays), plan.recipe_name)
         return self
+
+    async def _characterise_sim(self, bay: BayController, sim) -> None:
+        """A simulated bay whose fixture has no model that covers it: characterise it now, once, as a technician
+        would a real one (station/fixture_auto.py); the next start finds the stored model."""
+        from station.fixture_use import FixtureModelMissing
+
+        try:
+            bay.resolve_fixture()
+            return
+        except FixtureModelMissing:
+            pass
+        from station.fixture_auto import characterise_sim_fixture
+
+        store = getattr(self.writer, "local", self.writer)
+        await characterise_sim_fixture(sim.settings, bay.fixture_id, store, bay.ctx.data_dir, "station service",
+                                       say=lambda line: print(f"station: bay {bay.name}: {line}",
+                                                              file=sys.stderr, flush=True))
 
     def recover(self, ctx: ServiceContext) -> int:
         """Record as INTERRUPTED every unit of a plate the last process did not finish."""
@@ -151,7 +172,8 @@ class StationService:
             if kind == "start":
                 if self._closing:
                     raise BayBusy("the station is shutting down")
-                refusal = await bay.check_gimbal() or bay.check_fixture()  # both a technician's to clear
+                # each a technician's to clear: a latched gimbal, a due fixture check, no fixture model
+                refusal = await bay.check_gimbal() or bay.check_fixture() or bay.model_refusal()
                 if refusal:
                     raise BayBusy(refusal)
                 bay.start(cmd.get("serials") or [], cmd.get("operator") or "unknown", cmd.get("batch_id"),
@@ -199,7 +221,7 @@ class StationService:
             if self._closing:
                 continue
             for bay in self.bays.values():
-                if bay.check_fixture():  # a check is due: the bay shows why and takes no plate
+                if bay.check_fixture() or bay.model_refusal():  # the bay shows why and takes no plate
                     continue
                 last_end = bay.last.ended or 0.0
                 if (bay.state != "idle" or not bay.accepts_batch or bay.holding

@@ -17,7 +17,7 @@ from station.protocol.messages import TICK_HZ
 from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
 from station.results import Outcome
-from tests.station.plate import STANDARD, run_sim_plate
+from tests.station.plate import STANDARD, ideal_model_file, run_sim_plate
 from tests.station.test_cli import station
 
 pytestmark = pytest.mark.timeout(900)
@@ -38,7 +38,7 @@ def assert_cycle_as_predicted(report) -> None:
 async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_path):
     runs = {}
     for speed in (20.0, 5.0, 1.0):  # speed 1 takes the plan's 90 s of wall time, or more on a loaded host
-        result, _ = await run_sim_plate(tmp_path / f"x{speed:g}", 1, speed, seed=SEED)
+        result, _ = await run_sim_plate(tmp_path / f"x{speed:g}", 1, speed, seed=SEED, ideal_fixture=True)
         assert_cycle_as_predicted(result.report)
         runs[speed] = (parameters(result), result.report.sim_seconds)
     ref, ref_cycle = runs[1.0]
@@ -65,7 +65,7 @@ async def test_the_same_seed_gives_the_same_parameters_at_speed_1_5_and_20(tmp_p
 
 
 async def test_a_plate_of_8_at_speed_20_passes_in_the_predicted_cycle_with_simulated_log_times(tmp_path):
-    result, _ = await run_sim_plate(tmp_path, 8, 20.0, seed=SEED)
+    result, _ = await run_sim_plate(tmp_path, 8, 20.0, seed=SEED, ideal_fixture=True)
     rep = result.report
     assert [s.outcome for s in rep.slots] == [Outcome.PASS] * 8, [(s.failure_code, s.failure_message)
                                                                   for s in rep.slots]
@@ -79,7 +79,7 @@ async def test_a_plate_of_8_at_speed_20_passes_in_the_predicted_cycle_with_simul
 async def test_busy_loops_on_every_core_slow_the_run_but_not_its_cycle(tmp_path):
     hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(2)]
     try:
-        result, _ = await run_sim_plate(tmp_path, 2, 20.0, seed=SEED)
+        result, _ = await run_sim_plate(tmp_path, 2, 20.0, seed=SEED, ideal_fixture=True)
     finally:
         for h in hogs:
             h.kill()
@@ -94,13 +94,13 @@ async def test_against_a_separate_simulator_the_cycle_is_in_the_units_time(tmp_p
     """station-sim in its own process: the station times its waits, and the cycle, by the units' tick counters."""
     sim = await asyncio.create_subprocess_exec(str(Path(sys.executable).with_name("station-sim")), "--units", "1",
                                                "--speed", "20", "--seed", str(SEED), "--modbus-port", "0",
-                                               stdout=asyncio.subprocess.PIPE)
+                                               "--ideal-fixture", stdout=asyncio.subprocess.PIPE)
     try:
         ep = json.loads(await asyncio.wait_for(sim.stdout.readline(), 60))
         rc, out, err = await station("run", "--recipe", str(STANDARD), "--gimbal",
                                      f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", ep["units"][0]["port"],
                                      "--speed", "20", "--json", "--no-records", "--data-dir", str(tmp_path),
-                                     timeout=600)
+                                     "--fixture-model", ideal_model_file(), timeout=600)
     finally:
         sim.terminate()
         await sim.wait()

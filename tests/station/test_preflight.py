@@ -22,11 +22,12 @@ from fixtures.bay import BaySettings, SimBay
 from station.analyze_cmd import analyze_command
 from station.devices.port_lock import PortLock
 from station.engine.runner import StationInfo
+from station.fixture_use import FixtureUse
 from station.mcap_reader import read_run
 from station.recipes.compiler import compile_recipe
 from station.results import Outcome
 from station.runs import BayEndpoints, run_plate
-from tests.station.plate import STANDARD, at_step, run_sim_plate
+from tests.station.plate import STANDARD, at_step, ideal_model_file, run_sim_plate
 
 BIN = Path(sys.executable).parent
 STATUS_ENABLED = 1 << 1  # docs/gimbal-registers.md
@@ -51,12 +52,13 @@ async def _plate(tmp_path, bay, ports, serials, speed=10, recipe=STANDARD, write
     plan, _ = compile_recipe(recipe)
     ep = bay.endpoints()
     return await run_plate(plan, BayEndpoints(f"tcp://127.0.0.1:{ep['modbus']['port']}", ports, serials),
-                           StationInfo(operator="pytest"), tmp_path, writer, time_scale=speed)
+                           StationInfo(operator="pytest"), tmp_path, writer, time_scale=speed,
+                           fixture=FixtureUse())  # about preflight, not the fixture: the bays are ideal
 
 
 @pytest.mark.parametrize("how", ["missing", "locked", "flocked"])
 async def test_a_port_that_cannot_be_had_ends_the_plate_before_anything_moves(tmp_path, how):
-    async with SimBay(BaySettings(units=1, speed=10, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=1, speed=10, modbus_port=0, ideal_fixture=True)) as bay:
         port, serial_no = bay.units[0].port.path, bay.units[0].serial
         held = None
         if how == "missing":
@@ -83,7 +85,7 @@ async def test_a_port_that_cannot_be_had_ends_the_plate_before_anything_moves(tm
 
 async def test_a_mismatched_slot_is_recorded_and_the_others_go_on(tmp_path, capsys):
     store = RecordStore(f"sqlite:///{tmp_path}/records.sqlite")
-    async with SimBay(BaySettings(units=2, speed=10, seed=2, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=10, seed=2, modbus_port=0, ideal_fixture=True)) as bay:
         ports = [u.port.path for u in bay.units]
         good, other = bay.units[0].serial, bay.units[1].serial
         result = await _plate(tmp_path, bay, ports, [good, "NTA7777777"], writer=store)
@@ -107,7 +109,7 @@ async def test_a_mismatched_slot_is_recorded_and_the_others_go_on(tmp_path, caps
 async def test_the_refuse_option_ends_the_whole_plate_before_anything_moves_or_changes(tmp_path):
     recipe = tmp_path / "refuse.toml"
     recipe.write_text(STANDARD.read_text() + '\n[plate]\non_preflight_failure = "refuse"\n')
-    async with SimBay(BaySettings(units=2, speed=10, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=10, modbus_port=0, ideal_fixture=True)) as bay:
         ports = [u.port.path for u in bay.units]
         result = await _plate(tmp_path, bay, ports, [bay.units[0].serial, "NTA7777777"], recipe=recipe)
         nothing_moved(bay)
@@ -120,7 +122,8 @@ async def test_the_refuse_option_ends_the_whole_plate_before_anything_moves_or_c
 
 def _start_sim(tmp_path, units: int = 1, speed: float = 10):
     proc = subprocess.Popen([str(BIN / "station-sim"), "--units", str(units), "--speed", str(speed),
-                             "--modbus-port", "0", "--seed", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             "--modbus-port", "0", "--seed", "3", "--ideal-fixture"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE,
                             text=True)
     line = proc.stdout.readline()
     if not line:
@@ -161,7 +164,8 @@ def test_a_mismatched_serial_on_a_separate_simulator_moves_nothing(tmp_path):
         t0 = time.monotonic()
         proc = subprocess.run([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--gimbal",
                                f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", unit["port"], "--serial",
-                               "NTA7777777", "--speed", "10", "--json", "--data-dir", str(tmp_path)],
+                               "NTA7777777", "--speed", "10", "--json", "--data-dir", str(tmp_path),
+                               "--fixture-model", ideal_model_file()],
                               capture_output=True, text=True, timeout=120, env=_env(tmp_path))
         wall = time.monotonic() - t0
         after = _registers(ep)
@@ -190,7 +194,8 @@ def test_station_unit_cannot_take_the_port_of_a_running_plate(tmp_path, monkeypa
     try:
         run = subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--gimbal",
                                 f"tcp://127.0.0.1:{ep['modbus']['port']}", "--unit", port, "--speed", "5",
-                                "--json", "--data-dir", str(tmp_path)], stdout=subprocess.PIPE,
+                                "--json", "--data-dir", str(tmp_path), "--fixture-model", ideal_model_file()],
+                               stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True, env=env)
         try:
             lock_file, deadline = PortLock(port).path, time.monotonic() + 60
@@ -239,7 +244,7 @@ async def test_analyze_says_aborted_and_truncated_and_exits_non_zero(tmp_path, c
 
     runs.Engine = Spy
     try:
-        result, _ = await run_sim_plate(tmp_path, units=1, speed=10, observers=[abort_obs])
+        result, _ = await run_sim_plate(tmp_path, units=1, speed=10, observers=[abort_obs], ideal_fixture=True)
     finally:
         runs.Engine = orig
     assert outcomes(result) == [(Outcome.ABORTED, "ABORTED")]
@@ -267,7 +272,7 @@ async def test_runs_on_separate_ports_do_not_lock_each_other(tmp_path):
     """The lock is per port: two drivers in one process on two ports open side by side."""
     from station.devices.unit import UnitDriver, UnitPortInUse
 
-    async with SimBay(BaySettings(units=2, speed=5, modbus_port=0)) as bay:
+    async with SimBay(BaySettings(units=2, speed=5, modbus_port=0, ideal_fixture=True)) as bay:
         a, b = (UnitDriver(u.port.path, time_scale=5) for u in bay.units)
         async with a, b:
             assert (await a.identify()).serial != (await b.identify()).serial
