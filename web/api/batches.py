@@ -106,10 +106,7 @@ def get_batch(batch_id: str, request: Request, _: Principal = BATCH_READ) -> Bat
 
 @router.post("/batches/{batch_id}/cancel", response_model=BatchOut, summary="Cancel the units still queued")
 def cancel(batch_id: str, request: Request, p: Principal = BATCH_SUBMIT) -> BatchOut:
-    q = _queue(request)
-    bid = _uuid(batch_id)
-    if q.get(bid, items=False) is None:
-        raise HTTPException(404, f"no batch {batch_id!r}")
+    q, bid = _existing(request, batch_id)
     q.cancel(bid, p.username)
     return BatchOut.model_validate(q.get(bid))
 
@@ -117,9 +114,15 @@ def cancel(batch_id: str, request: Request, p: Principal = BATCH_SUBMIT) -> Batc
 @router.post("/batches/{batch_id}/requeue", response_model=BatchOut,
              summary="Queue again the units an operator aborted")
 def requeue(batch_id: str, request: Request, p: Principal = BATCH_SUBMIT) -> BatchOut:
+    q, bid = _existing(request, batch_id)
+    q.requeue_aborted(bid, p.username)
+    return BatchOut.model_validate(q.get(bid))
+
+
+def _existing(request: Request, batch_id: str):
+    """The queue and the batch's id, or 404 when there is no such batch."""
     q = _queue(request)
     bid = _uuid(batch_id)
     if q.get(bid, items=False) is None:
         raise HTTPException(404, f"no batch {batch_id!r}")
-    q.requeue_aborted(bid, p.username)
-    return BatchOut.model_validate(q.get(bid))
+    return q, bid
