@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import binascii
 import contextlib
+import ctypes
 import json
 import os
 import select
@@ -156,6 +157,13 @@ class UnitTap:
                 s.shutdown(socket.SHUT_RDWR)
 
 
+def _die_with_parent() -> None:
+    """In the child: a test run that is killed (a timeout's SIGKILL runs no finalizer) takes its simulator along,
+    which its own session would otherwise keep alive."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
 class Sim:
     """`station-sim` in its own session, its endpoints from its one JSON line. The fault matrix puts the units on
     TCP sockets (so a tap can sit on each wire); the exit tests keep them on ptys."""
@@ -163,7 +171,8 @@ class Sim:
     def __init__(self, units: int, speed: str, seed: int = 1, transport: str = "socket") -> None:
         self.p = subprocess.Popen([str(BIN / "station-sim"), "--units", str(units), "--speed", speed, "--seed",
                                    str(seed), "--transport", transport, "--modbus-port", "0", "--ideal-fixture"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True,
+                                  preexec_fn=_die_with_parent)
         try:
             ready, _, _ = select.select([self.p.stdout], [], [], 60)
             assert ready, "station-sim printed no endpoints in 60 s"
