@@ -8,7 +8,7 @@ import threading
 
 
 class TcpProxy:
-    def __init__(self, target: tuple[str, int]) -> None:
+    def __init__(self, target: tuple[str, int], name: str = "tcp-proxy") -> None:
         self.target = target
         self._srv = socket.create_server(("127.0.0.1", 0))
         self.port = self._srv.getsockname()[1]
@@ -16,7 +16,7 @@ class TcpProxy:
         self._closed = False
         self._lock = threading.Lock()
         self._socks: list[socket.socket] = []
-        threading.Thread(target=self._accept, daemon=True).start()
+        threading.Thread(target=self._accept, daemon=True, name=name).start()
 
     def up(self) -> None:
         self._up.set()
@@ -47,13 +47,18 @@ class TcpProxy:
                 continue
             try:
                 server = socket.create_connection(self.target, timeout=5)
+                server.settimeout(None)  # the timeout is for connecting; an idle link stays up
             except OSError:
                 client.close()
                 continue
             with self._lock:
                 self._socks += [client, server]
-            for a, b in ((client, server), (server, client)):
-                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+            self._forward(client, server)
+
+    def _forward(self, client: socket.socket, server: socket.socket) -> None:
+        """Both directions as they are (a subclass may watch the client's bytes)."""
+        for a, b in ((client, server), (server, client)):
+            threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
 
     @staticmethod
     def _pump(src: socket.socket, dst: socket.socket) -> None:

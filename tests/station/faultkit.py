@@ -27,6 +27,7 @@ import sqlalchemy as sa
 
 from db.schema import runs
 from db.store import RecordStore
+from tests.db.tcp_proxy import TcpProxy
 from tests.station.plate import ideal_model_file
 
 BIN = Path(sys.executable).parent
@@ -61,22 +62,18 @@ class Commands:
         return out
 
 
-class UnitTap:
+class UnitTap(TcpProxy):
     """A TCP forwarder between the station and one simulated unit (`socket://`). It logs the station's
     commands; `before(pred, action)` runs `action(tap)` once, in the forwarding thread, before the first
     command for which `pred(log)` holds goes on to the unit. `cut()` pulls the cable for good."""
 
     def __init__(self, unit_url: str) -> None:
         host, port = unit_url.removeprefix("socket://").rsplit(":", 1)
-        self.target = (host, int(port))
-        self._srv = socket.create_server(("127.0.0.1", 0))
-        self.url = f"socket://127.0.0.1:{self._srv.getsockname()[1]}"
         self.log: list[tuple[float, int]] = []  # (monotonic time, frame type), station -> unit
         self._hook: tuple[Callable, Callable] | None = None
-        self._lock = threading.Lock()
-        self._socks: list[socket.socket] = []
-        self._up = True
-        threading.Thread(target=self._accept, daemon=True, name="unit-tap").start()
+        super().__init__((host, int(port)), name="unit-tap")
+        self.url = f"socket://127.0.0.1:{self.port}"
+        self.up()
 
     def before(self, pred: Callable[[list], bool], action: Callable[[UnitTap], None]) -> None:
         self._hook = (pred, action)
@@ -92,37 +89,11 @@ class UnitTap:
                     s.sendall(data)
 
     def cut(self) -> None:
-        self._up = False
-        with self._lock:
-            socks, self._socks = self._socks, []
-        for s in socks:
-            with contextlib.suppress(OSError):
-                s.shutdown(socket.SHUT_RDWR)
-            s.close()
+        self.down()
 
-    def close(self) -> None:
-        self.cut()
-        self._srv.close()
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                client, _ = self._srv.accept()
-            except OSError:
-                return
-            if not self._up:
-                client.close()
-                continue
-            try:
-                unit = socket.create_connection(self.target, timeout=5)
-                unit.settimeout(None)
-            except OSError:
-                client.close()
-                continue
-            with self._lock:
-                self._socks += [client, unit]
-            threading.Thread(target=self._commands, args=(client, unit), daemon=True).start()
-            threading.Thread(target=self._pump, args=(unit, client), daemon=True).start()
+    def _forward(self, client: socket.socket, unit: socket.socket) -> None:
+        threading.Thread(target=self._commands, args=(client, unit), daemon=True).start()
+        threading.Thread(target=self._pump, args=(unit, client), daemon=True).start()
 
     def _commands(self, src: socket.socket, dst: socket.socket) -> None:
         parser = Commands()
@@ -134,27 +105,14 @@ class UnitTap:
                     if hook and hook[0](self.log):
                         self._hook = None
                         hook[1](self)
-                if self._up:
+                if self._up.is_set():
                     dst.sendall(data)
         except OSError:
             pass
         finally:
-            self._close_pair(src, dst)
-
-    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
-        try:
-            while data := src.recv(65536):
-                dst.sendall(data)
-        except OSError:
-            pass
-        finally:
-            self._close_pair(src, dst)
-
-    @staticmethod
-    def _close_pair(a: socket.socket, b: socket.socket) -> None:
-        for s in (a, b):
-            with contextlib.suppress(OSError):
-                s.shutdown(socket.SHUT_RDWR)
+            for s in (src, dst):
+                with contextlib.suppress(OSError):
+                    s.shutdown(socket.SHUT_RDWR)
 
 
 def _die_with_parent() -> None:
