@@ -68,6 +68,11 @@ class TcpProxy:
         except OSError:
             pass
         finally:
-            for s in (src, dst):
-                with contextlib.suppress(OSError):
-                    s.shutdown(socket.SHUT_RDWR)
+            TcpProxy.close_pair(src, dst)
+
+    @staticmethod
+    def close_pair(*socks: socket.socket) -> None:
+        """One side ended: end both, so the other side's reader ends too."""
+        for s in socks:
+            with contextlib.suppress(OSError):
+                s.shutdown(socket.SHUT_RDWR)

@@ -110,9 +110,7 @@ class UnitTap(TcpProxy):
         except OSError:
             pass
         finally:
-            for s in (src, dst):
-                with contextlib.suppress(OSError):
-                    s.shutdown(socket.SHUT_RDWR)
+            self.close_pair(src, dst)
 
 
 def _die_with_parent() -> None:
