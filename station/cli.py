@@ -6,13 +6,14 @@ import argparse
 import asyncio
 import logging
 import os
-import signal
+import select
 import sys
 from pathlib import Path
 
 from station import __version__
 
 EXIT_OK, EXIT_NOT_PASSED, EXIT_USAGE = 0, 1, 2
+EXIT_STDOUT_CLOSED = 128 + 13  # what a shell reports for a writer killed by SIGPIPE
 
 
 def data_dir(args) -> Path:
@@ -199,6 +200,23 @@ def _explain(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
 
 
+def _stdout_closed() -> bool:
+    """Whether stdout's reader has gone; if so, stdout becomes /dev/null so the exit's flush is quiet.
+
+    Not SIGPIPE's default action: the station serves HTTP and talks Modbus TCP in this process, and a peer
+    that hangs up would kill it (and, in-process, the test run)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, OSError):
+        return False
+    poll = select.poll()
+    poll.register(fd, select.POLLOUT)
+    if not any(ev & select.POLLERR for _, ev in poll.poll(0)):  # a pipe without a reader polls as an error
+        return False
+    os.dup2(os.open(os.devnull, os.O_WRONLY), fd)
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     try:  # building the parser imports the subcommands' modules: a Ctrl-C there is an exit, not a traceback
         args = build_parser().parse_args(argv)
@@ -209,12 +227,15 @@ def main(argv: list[str] | None = None) -> int:
     if not args.verbose:  # pymodbus warns of every refused connect; the driver's own error says it once
         for name in ("pymodbus", "pymodbus.logging"):
             logging.getLogger(name).setLevel(logging.ERROR)
-    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # a reader that went away (`| head`) shows here, not at the interpreter's exit
+        return rc
     except KeyboardInterrupt:
         return 130
     except Exception as exc:
+        if isinstance(exc, BrokenPipeError) and _stdout_closed():
+            return EXIT_STDOUT_CLOSED
         if args.verbose:
             raise  # -v: the whole story, for a bug report
         print(f"station: {args.command}: {_explain(exc)}", file=sys.stderr)

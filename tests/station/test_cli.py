@@ -101,3 +101,28 @@ async def test_unit_bench_commands_on_a_simulated_unit():
         assert rc == 0 and "gyro_bias" in out
         rc, out, _ = await station("unit", "info", "--port", "/dev/nonexistent-tty")
         assert rc == 1
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    """`station recipe check --json … | head -0`: the reader closes first; no traceback, the shell's SIGPIPE code."""
+    import subprocess
+
+    p = subprocess.Popen([STATION, "recipe", "check", str(STANDARD), "--json"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+def test_the_command_in_process_leaves_sigpipe_alone(capsys):
+    """The station serves HTTP and Modbus TCP in its process: SIGPIPE's default would let a peer that hangs up
+    kill it, and it once killed the test run that called `main()` in-process."""
+    import signal
+
+    from station.cli import main
+
+    before = signal.getsignal(signal.SIGPIPE)
+    assert main(["recipe", "check", str(STANDARD)]) == 0
+    assert signal.getsignal(signal.SIGPIPE) == before
+    assert capsys.readouterr().out
