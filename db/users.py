@@ -94,6 +94,10 @@ class UsersMixin:
     def set_password_hash(self, username: str, password_hash: str, actor: str) -> dict:
         """A new password also revokes the user's API tokens: a reset usually means the old credentials leaked."""
         user = self._change_user(username, actor, "user.password", {"password_hash": password_hash}, {})
+        self._revoke_live_tokens(username, actor, "password reset")
+        return user
+
+    def _revoke_live_tokens(self, username: str, actor: str, why: str) -> None:
         now = self.clock()
         with self.write_engine.begin() as conn:
             live = conn.execute(sa.select(api_tokens.c.token_sha256, api_tokens.c.label).where(
@@ -101,15 +105,21 @@ class UsersMixin:
             for row in live:
                 conn.execute(api_tokens.update().where(api_tokens.c.token_sha256 == row.token_sha256)
                              .values(revoked_at=now))
-                after = {"label": row.label, "token_sha256_prefix": row.token_sha256[:12], "why": "password reset"}
+                after = {"label": row.label, "token_sha256_prefix": row.token_sha256[:12], "why": why}
                 append.append_audit(conn, now, actor, "token.revoke", "users", username, None, after)
-        return user
 
     def disable_user(self, username: str, actor: str) -> dict:
+        """Also revokes the user's tokens, so enabling the account again does not bring old credentials back."""
         now = self.clock()
-        return self._change_user(
+        user = self._change_user(
             username, actor, "user.disable", {"disabled_at": now}, {"disabled_at": now.isoformat()}
         )
+        self._revoke_live_tokens(username, actor, "user disabled")
+        return user
+
+    def enable_user(self, username: str, actor: str) -> dict:
+        """The user may log in again with their password; tokens revoked at the disable stay revoked."""
+        return self._change_user(username, actor, "user.enable", {"disabled_at": None}, {"disabled_at": None})
 
     def create_api_token(
         self, username: str, label: str, actor: str, expires_at: datetime | None = None

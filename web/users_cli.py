@@ -6,6 +6,7 @@ to exist (the web API needs an admin to create users), and how an admin locked o
     station users add olga --role operator          # asks, or --password-stdin, or --generate-password
     station users list
     station users disable olga
+    station users enable olga                       # may log in again; old tokens stay revoked
     station users token line-bot --label ci         # prints the token, once
 
 Every change is audited in the records store's hash chain, with `cli:<os user>` as the actor."""
@@ -77,6 +78,10 @@ def add_users_parser(subparsers) -> argparse.ArgumentParser:
     d = sub.add_parser("disable", parents=[db_after], help="disable a user (their tokens stop working)")
     d.add_argument("username", type=_username)
     d.set_defaults(func=cmd_disable)
+
+    en = sub.add_parser("enable", parents=[db_after], help="enable a disabled user (old tokens stay revoked)")
+    en.add_argument("username", type=_username)
+    en.set_defaults(func=cmd_enable)
 
     t = sub.add_parser("token", parents=[db_after], help="issue an API token to a user; it is printed once")
     t.add_argument("username", type=_username)
@@ -185,6 +190,20 @@ def cmd_disable(args) -> int:
     finally:
         store.close()
     print(f"disabled {args.username} (a running dashboard ends their sessions within seconds)")
+    return 0
+
+
+def cmd_enable(args) -> int:
+    store = _open(args)
+    try:
+        user = store.get_user(args.username)
+        if user is None:
+            return _fail(f"no user {args.username!r}")
+        if user["disabled_at"] is not None:
+            store.enable_user(args.username, actor=_actor())
+    finally:
+        store.close()
+    print(f"enabled {args.username}; tokens issued before the disable stay revoked")
     return 0
 
 

@@ -370,6 +370,28 @@ def test_admin_page_lists_the_users(browser, line, shots):
     text = page.locator("#users").inner_text()
     for name in ("olga", "tess", "quinn", "ada"):
         assert name in text
+    service = page.locator("#users tr[data-user='svc.st1'] .service-account").inner_text()
+    assert "service account" in service and "st1" in service  # a station's account does not pass for a person
     page.screenshot(path=str(shots / "admin.png"), full_page=True)
+
+    # Disable and Enable from the page, as an admin would after a leave of absence
+    with httpx.Client(base_url=line.base, timeout=10) as c:
+        r = c.post("/api/v1/session", json={"username": "ada", "password": password_of("ada")})
+        c.headers["X-CSRF-Token"] = r.json()["csrf_token"]
+        c.post("/api/v1/users", json={"username": "dora", "role": "operator",
+                                      "password": "dora-secret-1"}).raise_for_status()
+    page.reload()
+    page.on("dialog", lambda d: d.accept())
+    row = "#users tr[data-user='dora']"
+    wait_js(page, f"document.querySelector(\"{row}\")")
+    page.locator(row).get_by_role("button", name="Disable").click()
+    wait_js(page, f"document.querySelector(\"{row}.disabled\")")
+    dead = httpx.post(f"{line.base}/api/v1/session", json={"username": "dora", "password": "dora-secret-1"})
+    assert dead.status_code == 401
+    page.locator(row).get_by_role("button", name="Enable").click()
+    wait_js(page, f"document.querySelector(\"{row}:not(.disabled)\")")
+    assert "is enabled" in page.locator("#notice").inner_text()
+    back = httpx.post(f"{line.base}/api/v1/session", json={"username": "dora", "password": "dora-secret-1"})
+    assert back.status_code == 200
     assert page.errors == []
     ctx.close()

@@ -180,6 +180,17 @@ def disable_user(username: Username, request: Request, p: Manager) -> UserOut:
     return _user_out(u)
 
 
+@router.post("/users/{username}/enable", response_model=UserOut,
+             summary="Enable a disabled user: they may log in again; their old tokens stay revoked",
+             responses=_NOT_FOUND)
+def enable_user(username: Username, request: Request, p: Manager) -> UserOut:
+    st = request.app.state
+    u = _existing(st.store, username)
+    if u["disabled_at"] is None:
+        return _user_out(u)
+    return _user_out(st.store.enable_user(username, actor=p.username))
+
+
 @router.put("/users/{username}/password", status_code=204, summary="Set a user's password (ends their sessions)",
             responses=_NOT_FOUND)
 def reset_password(username: Username, body: NewPassword, request: Request,

@@ -25,7 +25,10 @@ function userRow(u) {
   const state = u.disabled ? el("span", { class: "state-disabled" }, "⊘ disabled ", fmtTime(u.disabled_at))
                            : el("span", {}, "active");
   const actions = el("span", { class: "actions" });
-  if (!u.disabled) {
+  if (u.disabled) {
+    actions.append(el("button", { onclick: () => act(() => api("POST", `/api/v1/users/${u.username}/enable`),
+      `${u.username} is enabled; tokens from before the disable stay revoked.`) }, "Enable"));
+  } else {
     if (!self) actions.append(
       el("button", { onclick: () => {
         if (confirm(`Disable ${u.username}? Their sessions end and their tokens stop working.`))
@@ -39,7 +42,9 @@ function userRow(u) {
       } }, "Set password"));
   }
   return el("tr", { "data-user": u.username, class: u.disabled ? "disabled" : "" },
-    el("td", {}, u.username), el("td", {}, role), el("td", {}, state), el("td", {}, fmtTime(u.created_at)),
+    el("td", {}, u.username, u.role === "station"
+      ? el("span", { class: "service-account", title: "a station's service account, not a person" },
+           ` service account · station ${u.station}`) : ""), el("td", {}, role), el("td", {}, state), el("td", {}, fmtTime(u.created_at)),
     el("td", {}, actions));
 }
 
