@@ -162,6 +162,27 @@ def fixture_check_content(row: Mapping[str, Any]) -> dict[str, Any]:
     return {f: conv(row.get(f)) for f, conv in _FIXTURE_CHECK_CONV}
 
 
+def disposition_content(d: dict) -> dict:
+    """What a disposition's audit event records (the store writes it; verify compares the dispositions table
+    against it). Here with the other contents, so that verify need not import the store."""
+    keys = (
+        "disposition_id",
+        "run_id",
+        "serial",
+        "kind",
+        "actor",
+        "justification",
+        "new_outcome",
+        "details",
+        "at",
+    )
+    out = {k: d.get(k) for k in keys}
+    for k in ("disposition_id", "run_id"):
+        out[k] = str(out[k])
+    out["at"] = ts(out["at"])
+    return out
+
+
 def row_hash(table: str, seq: int, prev_hash: str, content: Mapping[str, Any]) -> str:
     return sha256_hex(
         canonical_json({"table": table, "seq": int(seq), "prev_hash": prev_hash, "content": content})

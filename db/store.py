@@ -150,7 +150,7 @@ class RecordStore(UsersMixin, FixtureRecordsMixin):
                 details=details,
                 at=at,
             )
-            content = disposition_content(d.model_dump())
+            content = chain.disposition_content(d.model_dump())
             event_id, _, _ = append.append_audit(
                 conn,
                 at,
@@ -225,23 +225,3 @@ class RecordStore(UsersMixin, FixtureRecordsMixin):
 
         with self.engine.connect() as conn:
             return verify_chain(conn, expect_head)
-
-
-def disposition_content(d: dict) -> dict:
-    """What the disposition's audit event records; verify compares the dispositions table against it."""
-    keys = (
-        "disposition_id",
-        "run_id",
-        "serial",
-        "kind",
-        "actor",
-        "justification",
-        "new_outcome",
-        "details",
-        "at",
-    )
-    out = {k: d.get(k) for k in keys}
-    for k in ("disposition_id", "run_id"):
-        out[k] = str(out[k])
-    out["at"] = chain.ts(out["at"])
-    return out

@@ -169,8 +169,6 @@ def _walk(conn: Connection, res: VerifyResult, hashes: dict[int, str]) -> None:
 def _check_dispositions(conn: Connection, res: VerifyResult) -> None:
     """Both ways: every disposition row matches the audit event that recorded it, and every `disposition.*`
     event (in the chain) still has its row (a deleted scrap or override would otherwise pass)."""
-    from db.store import disposition_content
-
     orphan = conn.execute(
         sa.select(audit_events.c.seq, audit_events.c.event_id, audit_events.c.action)
         .join(dispositions, dispositions.c.audit_event_id == audit_events.c.event_id, isouter=True)
@@ -188,7 +186,7 @@ def _check_dispositions(conn: Connection, res: VerifyResult) -> None:
     for d in conn.execute(q.order_by(audit_events.c.seq)).mappings():
         row = dict(d)
         row["details"] = None if d["details"] is None else json.loads(d["details"])
-        if d["after"] is None or json.loads(d["after"]) != disposition_content(row):
+        if d["after"] is None or json.loads(d["after"]) != chain.disposition_content(row):
             res.problem = Problem(
                 "altered",
                 "dispositions",

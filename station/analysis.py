@@ -12,9 +12,8 @@ from scipy.spatial.transform import Rotation
 
 from station import calib
 from station.calib.accel import polar_tilt
-from station.engine.plan import Limit
 from station.protocol.messages import ACCEL_LSB_G, GYRO_LSB_DPS, TEMP_LSB_C, TEMP_OPEN_RAW, TICK_HZ, CalResult
-from station.results import Measurement, Outcome, Parameter, judge
+from station.results import Limit, Measurement, Outcome, Parameter, judge
 
 T_REF_C = 25.0
 AXES3, AXES2 = ("x", "y", "z"), ("x", "y")

@@ -8,22 +8,14 @@ import logging
 import os
 import select
 import sys
-from pathlib import Path
 
 from station import __version__
 
-EXIT_OK, EXIT_NOT_PASSED, EXIT_USAGE = 0, 1, 2
-EXIT_STDOUT_CLOSED = 128 + 13  # what a shell reports for a writer killed by SIGPIPE
+# re-exported: the commands' shared exit codes and paths (tests and scripts import them from here too)
+from station.cli_env import EXIT_NOT_PASSED, EXIT_OK, EXIT_STDOUT_CLOSED, EXIT_USAGE, data_dir, db_url
 
-
-def data_dir(args) -> Path:
-    return Path(getattr(args, "data_dir", None) or os.environ.get("STATION_DATA_DIR") or "./var")
-
-
-def db_url(args) -> str:
-    from db.engine import default_url
-
-    return getattr(args, "db", None) or os.environ.get("STATION_DB") or default_url(str(data_dir(args)))
+__all__ = ["EXIT_NOT_PASSED", "EXIT_OK", "EXIT_STDOUT_CLOSED", "EXIT_USAGE", "build_parser", "data_dir", "db_url",
+           "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:

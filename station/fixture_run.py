@@ -104,7 +104,7 @@ def _store(args):
     if args.no_records:
         return None
     from db.store import RecordStore
-    from station.cli import db_url
+    from station.cli_env import db_url
 
     return RecordStore(db_url(args))
 
@@ -288,7 +288,7 @@ class Session:
 
 
 def _recording(args, kind: str, payload: dict) -> tuple[Path, str]:
-    from station.cli import data_dir
+    from station.cli_env import data_dir
 
     d = data_dir(args) / "fixture"
     d.mkdir(parents=True, exist_ok=True)

@@ -16,6 +16,16 @@ class Outcome(StrEnum):
 
 
 @dataclass(frozen=True)
+class Limit:
+    """A measurement's bounds (either may be open). Here, beside `judge`, so that the analysis needs nothing
+    of the engine's to judge (the engine's plan carries them: station.engine.plan re-exports it)."""
+
+    low: float | None
+    high: float | None
+    unit: str = ""
+
+
+@dataclass(frozen=True)
 class Measurement:
     name: str
     value: float | None

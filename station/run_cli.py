@@ -20,7 +20,7 @@ from station.service.journal import Journal, JournalBusy, recover
 
 
 async def run_command(args, plan) -> int:
-    from station.cli import EXIT_NOT_PASSED, EXIT_OK, EXIT_USAGE, data_dir, db_url
+    from station.cli_env import EXIT_NOT_PASSED, EXIT_OK, EXIT_USAGE, data_dir, db_url
 
     writer = None
     if not args.no_records:
@@ -140,7 +140,7 @@ async def _fixture_use(args, plan, settings, fixture_id: str, writer):
     except FixtureModelMissing as exc:
         if settings is None:
             raise ValueError(f"{exc}, or give --fixture-model FILE") from None
-    from station.cli import data_dir
+    from station.cli_env import data_dir
     from station.fixture_auto import characterise_sim_fixture
 
     return await characterise_sim_fixture(settings, fixture_id, store, data_dir(args), args.operator,

@@ -7,6 +7,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
+from station.results import Limit
+
 # the unit's attitude filter trails a move or a calibration step (τ ≈ 0.27 s): a verification window starts this
 # long after the motion ended, however short the recipe's settle (a 0.5 s settle left up to 0.1° in the window)
 FILTER_SETTLE_S = 1.5
@@ -98,13 +100,6 @@ class Checkpoint:
 
 
 Step = Move | Turn | Settle | Calibrate | VerifyPose | VerifyTurn | Save | ReadBack | Checkpoint
-
-
-@dataclass(frozen=True)
-class Limit:
-    low: float | None
-    high: float | None
-    unit: str = ""
 
 
 @dataclass(frozen=True)
