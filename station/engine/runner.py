@@ -17,6 +17,7 @@ from station.clock import Clock, WallClock
 from station.devices.gimbal_profile import GimbalError, GimbalFault, GimbalLatched, MoveTimeout, latch_text
 from station.engine import documents as docs
 from station.engine.control import Interrupter, RunInterrupted
+from station.engine.devices import Gimbal, GimbalStatus
 from station.engine.monitors import gimbal_monitor, stream_pump
 from station.engine.plan import (
     Calibrate,
@@ -59,7 +60,7 @@ class RunReport:
 
 
 class Engine:
-    def __init__(self, plan: Plan, gimbal, slots: list[UnitSlot], info: StationInfo | None = None,
+    def __init__(self, plan: Plan, gimbal: Gimbal, slots: list[UnitSlot], info: StationInfo | None = None,
                  bus: docs.DocumentBus | None = None, time_scale: float = 1.0, clock: Clock | None = None) -> None:
         self.plan, self.gimbal, self.slots = plan, gimbal, slots
         self.info = info or StationInfo()
@@ -168,8 +169,8 @@ class Engine:
             await asyncio.shield(self._cleanup(tasks))
             exit_status = self._final_status(exit_status)
             report = RunReport(self.run_uid, exit_status, reason, self.slots, started, time.time(), self.now())
+            self.sm.fire("finish")  # before the stop: its state page is the run's, and nothing follows a stop
             self._emit_stop(report)
-            self.sm.fire("finish")
         return report
 
     async def _checkpoint(self, step) -> None:
@@ -300,7 +301,7 @@ class Engine:
         except Exception as exc:
             log.warning("cleanup: could not stop and park the gimbal: %s", exc)
 
-    def _note_latches(self, status, reason: RunInterrupted | None) -> None:
+    def _note_latches(self, status: GimbalStatus, reason: RunInterrupted | None) -> None:
         """Keep the drive's own alarm codes in the record of every unit the interruption ended."""
         if not status.latched:
             return
