@@ -176,7 +176,7 @@ def disposition_content(d: dict) -> dict:
         "details",
         "at",
     )
-    out = {k: d.get(k) for k in keys}
+    out: dict[str, Any] = {k: d.get(k) for k in keys}
     for k in ("disposition_id", "run_id"):
         out[k] = str(out[k])
     out["at"] = ts(out["at"])

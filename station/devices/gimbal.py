@@ -22,6 +22,7 @@ import contextlib
 import logging
 import os
 from collections.abc import AsyncIterator, Callable, Mapping
+from typing import Any, Protocol
 from urllib.parse import parse_qs, urlsplit
 
 from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
@@ -55,14 +56,31 @@ log = logging.getLogger(__name__)
 _BUSES: dict[tuple[asyncio.AbstractEventLoop, str], _Link] = {}  # shared serial buses, by loop and port
 
 
+class ModbusClient(Protocol):
+    """What the driver needs of a Modbus client: pymodbus' async TCP and serial clients, or a test's transport.
+    Requests return a response with `isError()` and, for reads, `registers`."""
+
+    @property
+    def connected(self) -> bool: ...
+
+    async def connect(self) -> bool: ...
+
+    def close(self) -> None: ...
+
+    async def read_holding_registers(self, address: int, *, count: int, device_id: int) -> Any: ...
+
+    async def write_register(self, address: int, value: int, *, device_id: int) -> Any: ...
+
+    async def write_registers(self, address: int, values: list[int], *, device_id: int) -> Any: ...
+
+
 class _Link:
     """One Modbus connection (a TCP socket or a serial bus) and the lock that serialises its requests."""
 
-    def __init__(self, name: str, factory: Callable[..., AsyncModbusTcpClient | AsyncModbusSerialClient],
-                 timeout_s: float) -> None:
+    def __init__(self, name: str, factory: Callable[..., ModbusClient], timeout_s: float) -> None:
         self.name, self._factory, self._timeout_s = name, factory, timeout_s
         self.lock = asyncio.Lock()
-        self.client: AsyncModbusTcpClient | AsyncModbusSerialClient | None = None
+        self.client: ModbusClient | None = None
         self.refs = 0
         self._stale = False  # an abandoned request may still be answered: reopen before the next one
 
@@ -261,7 +279,9 @@ class GimbalDriver:
 
     def __init__(self, url: str, profile: DriveProfile = DEFAULT_PROFILE, timeout_s: float = 1.0, retries: int = 2,
                  time_scale: float = 1.0, poll_s: float = 0.05, margin_s: float = 1.0,
-                 clock: clk.Clock | None = None) -> None:
+                 clock: clk.Clock | None = None, client: ModbusClient | None = None) -> None:
+        """`client`: the Modbus client to use instead of the pymodbus one the URL names (a test's in-process
+        transport); it gets this driver's own link (no bus sharing), and is connected again after a link error."""
         if time_scale <= 0:
             raise ValueError("time_scale must be > 0")
         self.url, self.profile, self.timeout_s, self.retries = url, profile, timeout_s, retries
@@ -269,6 +289,7 @@ class GimbalDriver:
         self.time_scale, self.poll_s, self.margin_s = time_scale, poll_s, margin_s
         self.axes = tuple(profile.units)
         _parse_url(url)  # fail early on a bad URL
+        self._client = client
         self._link: _Link | None = None
         self._bus_key: str | None = None
         self._moves: set[MoveStatus] = set()
@@ -278,7 +299,11 @@ class GimbalDriver:
     async def connect(self) -> None:
         if self._link is not None:
             return
-        link, self._bus_key = _link_for(self.url, self.timeout_s, self.retries)
+        if self._client is not None:
+            client = self._client
+            link, self._bus_key = _Link(self.url, lambda **_kw: client, self.timeout_s), None
+        else:
+            link, self._bus_key = _link_for(self.url, self.timeout_s, self.retries)
         link.refs += 1
         try:
             await link.open()

@@ -16,7 +16,7 @@ import os
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Mapping, Sequence
-from typing import NoReturn
+from typing import NoReturn, Protocol
 
 import numpy as np
 import serial
@@ -88,6 +88,17 @@ class UnitPortInUse(UnitLinkLost):
     """Another process (a run, `station unit`) has the port open: it is never shared."""
 
 
+class SerialPort(Protocol):
+    """What the driver needs of an open port: pyserial's, or a test's in-process transport. `read` must not
+    block (pyserial's timeout=0: what is there, maybe b""). A port without `fileno()` is polled."""
+
+    def write(self, data: bytes) -> int | None: ...
+
+    def read(self, size: int) -> bytes: ...
+
+    def close(self) -> None: ...
+
+
 def _open_serial(port: str, baudrate: int) -> serial.SerialBase:
     # a device path also takes the device's own flock, which other pyserial programs respect; a URL
     # (socket://) has no device and relies on the PortLock alone
@@ -107,7 +118,10 @@ class UnitDriver:
                  link_timeout_s: float = 1.0, boot_timeout_s: float = 2.0, buffer_s: float = 600.0,
                  baudrate: int = 921600, on_link_change: Callable[[bool, str], None] | None = None,
                  min_wall_s: float = MIN_WALL_S, link_min_wall_s: float = LINK_MIN_WALL_S,
-                 clock: clk.Clock | None = None) -> None:
+                 clock: clk.Clock | None = None,
+                 open_port: Callable[[str, int], SerialPort] = _open_serial) -> None:
+        """`open_port(port, baudrate)` opens the line at each open(): pyserial's serial_for_url by default, a test's
+        in-process transport otherwise (the port lock is taken by name either way)."""
         if time_scale <= 0:
             raise ValueError("time_scale must be > 0")
         self.port, self.retries, self.time_scale, self.baudrate = port, retries, time_scale, baudrate
@@ -123,7 +137,8 @@ class UnitDriver:
         self.last_boot: Identity | None = None
         self.boots = 0
         self.cal_results: deque[CalResultEvent] = deque(maxlen=64)  # every CAL_RESULT seen, newest last
-        self._ser: serial.SerialBase | None = None
+        self._open_port = open_port
+        self._ser: SerialPort | None = None
         self._port_lock = PortLock(port)
         self._reader: asyncio.Task | None = None
         self._parser = FrameParser()
@@ -154,7 +169,7 @@ class UnitDriver:
             raise UnitLinkLost(f"cannot lock {self.port}: {exc}") from exc
         try:
             with clk.hold(self.clock):  # opening a port takes no simulated time, however slow the host
-                self._ser = await asyncio.to_thread(_open_serial, self.port, self.baudrate)
+                self._ser = await asyncio.to_thread(self._open_port, self.port, self.baudrate)
         except (serial.SerialException, OSError, ValueError) as exc:
             self._port_lock.release()
             if isinstance(exc, serial.SerialException) and "exclusively lock" in str(exc):

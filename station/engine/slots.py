@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from station.devices.stream_buffer import concat_records
+from station.engine.devices import Unit
 from station.results import Measurement, Outcome, Parameter
 
 
@@ -16,7 +17,7 @@ class UnitSlot:
 
     slot: int
     port: str
-    driver: object  # a UnitDriver (station.devices.unit)
+    driver: Unit  # a UnitDriver (station.devices.unit), or anything else with its methods
     expected_serial: str | None = None
     serial: str | None = None
     firmware: str = ""
