@@ -254,17 +254,21 @@ async def test_cancellation_cleans_up_records_the_stop_and_propagates(gimbal, un
 
 
 async def test_pause_holds_at_the_checkpoint_until_resumed(gimbal, units, clock):
-    held_at: list[int] = []
+    held: list[tuple] = []
 
     async def pause_then_resume(engine, _task):
         engine.pause()
-        await clock.sleep(4.0)  # well past the calibration's end: the run waits at the checkpoint
-        held_at.append(engine.step_index)
+        for _ in range(200):  # the calibration (2 s) ends, then the run comes to the checkpoint (step 3)
+            if engine.step_index == 3:
+                break
+            await clock.sleep(0.1)
+        await clock.sleep(3.0)  # and stays there, paused
+        held.append((engine.step_index, engine.sm.state.value, len(gimbal.commands)))
         engine.resume()
 
     run = await run_engine(gimbal, units, clock, at={2: pause_then_resume})
     assert run.report.exit_status == "success", run.report.reason
-    assert held_at == [3]  # the checkpoint's step, not begun until resumed
+    assert held == [(3, "paused", 3)]  # enable and two moves: the turn (step 4) not begun
     states = [p.data["state"][0] for p in run.pages("engine")]
     assert states == ["running", "paused", "running", "idle"]
     check_documents(run)
