@@ -14,7 +14,6 @@ from station.engine import documents as docs
 from station.engine.plan import Calibrate, Checkpoint, Limit, Move, Plan, ReadBack, Save, Settle, Turn, VerifyPose
 from station.engine.runner import Engine, RunReport
 from station.engine.slots import UnitSlot
-from station.engine.unit_steps import shutdown_analysis_pool
 from tests.engine.fakes import FakeGimbal, FakeUnit, settle_tasks
 
 SPEED = 20.0  # the engine's clock runs this much faster than the wall: a run of ~6 clock s takes ~0.3 s
@@ -72,10 +71,12 @@ def units(clock) -> list[FakeUnit]:
     return [FakeUnit(f"NTA00000{k}", clock, seed=k) for k in (1, 2)]
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _analysis_worker():
-    yield
-    shutdown_analysis_pool()  # the engine's shared worker process: none left behind
+@pytest.fixture(autouse=True)
+def _analysis_in_a_thread(monkeypatch):
+    """The analysis (the real one) runs on the engine's own fallback, a thread: spawning the analysis worker
+    process costs seconds of CPU per session, and where it runs is not these tests' point (the end-to-end tests
+    in tests/station/ use the worker)."""
+    monkeypatch.setattr("station.engine.unit_steps.shared_analysis_pool", lambda: None)
 
 
 async def run_engine(gimbal: FakeGimbal, units: list[FakeUnit], clock, plan: Plan = PLAN,
