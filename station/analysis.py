@@ -346,9 +346,9 @@ def noise_behind_rejections(rec: UnitRecording, windows: list[Window], limits: d
     st = _Stream(rec)
     failed: Measurement | None = None
     for w in windows:
+        if int(st.select(w.first_tick, w.last_tick).sum()) <= 10:
+            return None  # a window of a few samples (a result read back from STATUS has none) proves nothing
         cap = st.capture(w)
-        if cap.t.size <= 10:
-            return None
         found = [judge("noise.accel", float(calib.noise_density(cap.accel, cap.t, TICK_HZ).max() * 1e6),
                        "ug/sqrtHz", *_bounds(limits, "noise.accel")),
                  judge("noise.gyro", float(calib.noise_density(cap.gyro, cap.t, TICK_HZ).max()),

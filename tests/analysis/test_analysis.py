@@ -170,3 +170,7 @@ def test_noise_explains_captures_rejected_as_moved_and_a_knock_does_not(sim_run)
         quiet.samples[field][m2] = np.median(quiet.samples[field][m2])
     assert noise_behind_rejections(quiet, faces, limits) is None
     assert noise_behind_rejections(recs[NOISY], faces, {}) is None  # no limit: nothing to blame
+    # a rejection recovered from STATUS carries no window (count 0): nothing to blame, and no error either
+    for empty in (dataclasses.replace(faces[0], last_tick=faces[0].first_tick - 1),
+                  dataclasses.replace(faces[0], last_tick=faces[0].first_tick)):
+        assert noise_behind_rejections(recs[NOISY], [empty, faces[1]], limits) is None
