@@ -1,60 +1,18 @@
-"""The measurements the engine reports, each with the unit it reports in. A recipe must give a limit for every
-one its plan will produce, so nothing is ever reported without a pass/fail; the engine imports these names
-instead of spelling them again. `*` in a name stands for a verify step's `name`."""
+"""The measurements a plan makes the engine report (names and units from the catalog, station.recipes.catalog).
+A recipe must give a limit for every one its plan will produce, so nothing is ever reported without a
+pass/fail; the engine imports these names instead of spelling them again. `*` in a name stands for a verify
+step's `name`."""
 
 from __future__ import annotations
 
 import fnmatch
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
-from typing import Literal
 
 from station.engine.plan import Calibrate, Limit, Plan, ReadBack, Step, VerifyPose, VerifyTurn
+from station.recipes.catalog import REQUIRED_MEASUREMENTS, Measurement, When
 
-When = Literal["always", "calibration", "verify_pose", "verify_turn", "read_back"]
-
-
-@dataclass(frozen=True)
-class Measurement:
-    unit: str
-    meaning: str
-    when: When  # which plan content makes the engine produce it
-
-
-_CAL_PARAMS: dict[str, tuple[str, str]] = {
-    "gyro.bias.x": ("deg/s", "gyro bias, x (roll)"),
-    "gyro.bias.y": ("deg/s", "gyro bias, y (pitch)"),
-    "gyro.scale.x": ("1", "gyro scale, x (the turn's integral / 360°)"),
-    "gyro.scale.y": ("1", "gyro scale, y"),
-    **{f"accel.bias.{a}": ("g", f"accelerometer bias, {a}") for a in "xyz"},
-    **{f"accel.scale.{a}": ("1", f"accelerometer scale, {a}") for a in "xyz"},
-    "accel.tilt": ("deg", "rotation angle of the gravity matrix' orthogonal part (chip tilt)"),
-}
-
-REQUIRED_MEASUREMENTS: Mapping[str, Measurement] = {
-    **{name: Measurement(unit, f"the unit's {m}", "calibration") for name, (unit, m) in _CAL_PARAMS.items()},
-    **{
-        f"agree.{name}": Measurement("z", f"(host − unit) / σ_combined for {name}", "calibration")
-        for name in _CAL_PARAMS
-    },
-    "verify.*.roll_err": Measurement("deg", "calibrated roll − the pose's roll", "verify_pose"),
-    "verify.*.pitch_err": Measurement("deg", "calibrated pitch − the pose's pitch", "verify_pose"),
-    "verify.*.norm_err": Measurement("mg", "|calibrated accel| − 1 g", "verify_pose"),
-    "verify.*.err": Measurement("deg", "integrated calibrated rate − the turn's angle", "verify_turn"),
-    "noise.accel": Measurement("ug/sqrtHz", "accelerometer noise density, worst axis", "always"),
-    "noise.gyro": Measurement("deg/s/sqrtHz", "gyro noise density, worst axis", "always"),
-    "verify.*.vector_err": Measurement("mg", "calibrated accel − the pose's gravity vector, magnitude", "verify_pose"),
-    "tilt.stability": Measurement("deg", "rotation between the gravity directions of the two six-face passes",
-                                  "calibration"),
-    "link.sample_loss": Measurement("1", "samples missing from the stream / samples expected", "always"),
-    "link.frame_error_rate": Measurement(
-        "1", "bad frames / frames received over the run (0.001 = 0.1 %)", "always"
-    ),
-    "temperature": Measurement("degC", "the unit's temperature sensor, mean over the run", "always"),
-    "readback.match": Measurement(
-        "1", "1 when the stored calibration reads back as written, else 0", "read_back"
-    ),
-}
+__all__ = ["REQUIRED_MEASUREMENTS", "Measurement", "When", "expected_measurements", "plan_measurements",
+           "resolve_limits"]
 
 
 def expected_measurements(steps: Iterable[Step], calibrates: bool) -> dict[str, Measurement]:

@@ -12,6 +12,7 @@ from fastapi import APIRouter, HTTPException, Query, Request
 from db import queries as q
 from db import web_queries as wq
 from web.api.records import Name64, utc
+from web.quality import physical_bounds, quantities
 from web.security import Principal, require
 
 Analyst = Annotated[Principal, require("analytics.read")]
@@ -95,9 +96,15 @@ def control_chart(request: Request, name: Name, p: Analyst,
     f = window(since, until, station, recipe)
     pts, truncated, limits, source = _values(request, f, table, name, source, limit)
     mean, sigma = wq.mean_sigma([pt["value"] for pt in pts])
+    bounds = physical_bounds(name)
     ucl = lcl = None
     if sigma is not None:
+        # mean ± 3σ, but never beyond what the quantity can be: no LCL below 0 for a noise density
         ucl, lcl = mean + 3 * sigma, mean - 3 * sigma
+        if bounds["lower"] is not None:
+            lcl = max(lcl, bounds["lower"])
+        if bounds["upper"] is not None:
+            ucl = min(ucl, bounds["upper"])
     for pt in pts:
         v = pt["value"]
         pt["out_of_control"] = sigma is not None and not (lcl <= v <= ucl)
@@ -105,7 +112,7 @@ def control_chart(request: Request, name: Name, p: Analyst,
                               (limits["high"] is not None and v > limits["high"])
     return {"window": _window_json(f), "table": table, "name": name, "source": source, "points": pts,
             "truncated": truncated, "n": len(pts), "mean": mean, "sigma": sigma, "ucl": ucl, "lcl": lcl,
-            "limits": limits, "cpk": q.cpk(mean, sigma, limits["low"], limits["high"])}
+            "bounds": bounds, "limits": limits, "cpk": q.cpk(mean, sigma, limits["low"], limits["high"])}
 
 
 @router.get("/histogram", summary="Histogram of one parameter's or measurement's values, with the limits")
@@ -123,10 +130,12 @@ def histogram(request: Request, name: Name, p: Analyst, table: Table = "paramete
             "cpk": q.cpk(mean, sigma, limits["low"], limits["high"])}
 
 
-@router.get("/cpk", summary="n, mean, σ, min, max and Cpk of every parameter and measurement in the window")
+@router.get("/cpk", summary="n, mean, σ, min, max and Cpk of every parameter and measurement in the window; "
+                           "`quantities`: one row per quantity, the unit's and the host's side by side, worst first")
 def cpk_table(request: Request, p: Analyst, since: Since = None, until: Until = None,
               station: Name64 = None, recipe: Name64 = None) -> dict[str, Any]:
     f = window(since, until, station, recipe)
     with request.app.state.store.engine.connect() as conn:
-        return {"window": _window_json(f), "parameters": q.parameter_stats(conn, f),
-                "measurements": q.measurement_stats(conn, f)}
+        params, meas = q.parameter_stats(conn, f), q.measurement_stats(conn, f)
+    return {"window": _window_json(f), "quantities": quantities(params, meas), "parameters": params,
+            "measurements": meas}

@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from db import queries as q
 from db import web_queries as wq
 from db.models import RunOutcome
+from station.recipes.words import explain_dict
 from web.permissions import allowed
 from web.plots import PlotCache
 from web.security import Principal, require
@@ -159,6 +160,9 @@ def _present(request: Request, p: Principal, rec: dict) -> dict:
     rec["parameter_pairs"] = _pairs(rec["parameters"])
     rec["recording"] = _recording_info(request, rec)
     rec["failing"] = [m["name"] for m in rec["measurements"] if m["outcome"] == "FAIL"]
+    # plain words (station/recipes/words.py), numbers filled in: the run page leads with them
+    rec["failure_words"] = explain_dict(rec["failure_code"], rec["measurements"])
+    rec["failing_words"] = [{"name": n, **explain_dict(n, rec["measurements"])} for n in rec["failing"]]
     if not allowed(p.role, "audit.read"):
         rec.pop("audit", None)  # the audit trail is for roles with audit.read
     return rec

@@ -1,11 +1,14 @@
-// Small SVG charts for the records and quality pages: line, grouped bars, histogram, Pareto, control chart.
+// Small SVG charts for the records, quality and fixture pages: line, grouped bars, histogram, Pareto, control chart.
 // ISA-101: grey ink on grey; limits are dashed black lines with their value written; a point out of limits or
-// out of control is red *and* a different shape *and* labelled, never colour alone.
+// out of control is red *and* a different shape, never colour alone.
+// No two labels overlap: every text is measured (in the chart's own units, so the result holds at any zoom)
+// and placed only where it is free; tick labels are thinned, a label with no free place is left out (its
+// value is in the tooltip, the legend or the table beside the chart).
 "use strict";
 
 const Charts = (() => {
   const NS = "http://www.w3.org/2000/svg";
-  const W = 640, H = 270, M = { l: 64, r: 96, t: 24, b: 40 };
+  const W = 640, H = 270, M = { r: 96, t: 24, b: 40 };
 
   function s(tag, attrs, ...kids) {
     const e = document.createElementNS(NS, tag);
@@ -19,6 +22,53 @@ const Charts = (() => {
     const a = Math.abs(v);
     if (a !== 0 && (a < 1e-3 || a >= 1e5)) return v.toExponential(2);
     return String(+v.toPrecision(4));
+  }
+
+  // A text's box relative to its anchor point, measured by the browser in an off-screen chart with the same
+  // classes (user units: the charts scale as a whole, so the layout holds at any width).
+  let ruler = null;
+  const sizes = new Map();
+  function size(text, cls) {
+    const key = cls + "\u0000" + text;
+    if (!sizes.has(key)) {
+      if (!ruler || !ruler.isConnected) {
+        ruler = s("svg", { class: "chart", "aria-hidden": "true",
+                           style: "position:absolute;left:-10000px;top:0;width:2000px;height:100px;visibility:hidden" });
+        document.body.append(ruler);
+      }
+      const t = s("text", { x: 0, y: 50, class: cls }, text);
+      ruler.append(t);
+      const b = t.getBBox();
+      sizes.set(key, { w: b.width, up: 50 - b.y, down: b.y + b.height - 50 });
+      t.remove();
+    }
+    return sizes.get(key);
+  }
+
+  // The labels placed so far in one chart; `put` appends a text only where it overlaps none of them.
+  function placer(svg, w, h) {
+    const boxes = [];
+    const box = (x, y, text, cls, anchor) => {
+      const z = size(text, cls);
+      const x0 = anchor === "end" ? x - z.w : anchor === "middle" ? x - z.w / 2 : x;
+      return { x0, x1: x0 + z.w, y0: y - z.up, y1: y + z.down };
+    };
+    const free = b => b.x0 >= -0.5 && b.x1 <= w + 0.5 && b.y0 >= -0.5 && b.y1 <= h + 0.5 &&
+      !boxes.some(o => b.x0 < o.x1 + 1 && o.x0 < b.x1 + 1 && b.y0 < o.y1 + 1 && o.y0 < b.y1 + 1);
+    // tries each [x, y, anchor] in turn; returns the text element, or null when none is free
+    function put(text, cls, tries, extra) {
+      for (const [x, y, anchor] of tries) {
+        const b = box(x, y, text, cls, anchor || "start");
+        if (!free(b)) continue;
+        boxes.push(b);
+        const t = s("text", { x, y, class: cls, "text-anchor": anchor || "start", ...(extra || {}) }, text);
+        svg.append(t);
+        return t;
+      }
+      return null;
+    }
+    function reserve(b) { boxes.push(b); }
+    return { put, reserve, box };
   }
 
   // "nice" ticks covering [lo, hi]
@@ -46,45 +96,74 @@ const Charts = (() => {
     return v.length ? [Math.min(...v), Math.max(...v)] : [0, 1];
   }
 
-  // A frame: axes, grid, labels; returns {svg, x(v), y(v), plot group}
+  // A frame: axes, grid, tick labels (thinned to every k-th so they never touch), axis labels; returns
+  // {svg, x(v), y(v), pw, ph, yt, w, h, l (left margin), labels (the chart's placer)}
   function frame(opts, xr, yr, xTicks) {
     const w = opts.width || W, h = opts.height || H;
     const yt = ticks(yr[0], yr[1], 5);
+    // the left margin fits the widest y tick label and the axis label beside it
+    const l = Math.max(44, Math.ceil(Math.max(...yt.ticks.map(t => size(yt.label(t), "tick").w)) + 8 + (opts.yLabel ? 20 : 4)));
     const svg = s("svg", { viewBox: `0 0 ${w} ${h}`, class: "chart " + (opts.cls || ""), role: "img",
                            "aria-label": opts.title || "chart" });
-    const pw = w - M.l - M.r, ph = h - M.t - M.b;
-    const x = v => M.l + (xr[1] === xr[0] ? pw / 2 : (v - xr[0]) / (xr[1] - xr[0]) * pw);
+    const pw = w - l - M.r, ph = h - M.t - M.b;
+    const x = v => l + (xr[1] === xr[0] ? pw / 2 : (v - xr[0]) / (xr[1] - xr[0]) * pw);
     const y = v => M.t + ph - (v - yt.lo) / (yt.hi - yt.lo) * ph;
+    const labels = placer(svg, w, h);
     const g = s("g", { class: "axes" });
-    for (const t of yt.ticks) {
-      g.append(s("line", { x1: M.l, x2: M.l + pw, y1: y(t), y2: y(t), class: "grid" }));
-      g.append(s("text", { x: M.l - 6, y: y(t) + 4, "text-anchor": "end", class: "tick" }, yt.label(t)));
-    }
-    for (const [v, label] of xTicks || []) {
-      g.append(s("line", { x1: x(v), x2: x(v), y1: M.t + ph, y2: M.t + ph + 4, class: "axis" }));
-      g.append(s("text", { x: x(v), y: M.t + ph + 17, "text-anchor": "middle", class: "tick" }, label));
-    }
-    g.append(s("rect", { x: M.l, y: M.t, width: pw, height: ph, class: "plotarea" }));
-    if (opts.yLabel) g.append(s("text", { x: 12, y: M.t + ph / 2, class: "label", transform: `rotate(-90 12 ${M.t + ph / 2})`,
-                                           "text-anchor": "middle" }, opts.yLabel));
-    if (opts.xLabel) g.append(s("text", { x: M.l + pw / 2, y: h - 4, class: "label", "text-anchor": "middle" }, opts.xLabel));
     svg.append(g);
-    return { svg, x, y, pw, ph, yt, w, h };
+    for (const t of yt.ticks) g.append(s("line", { x1: l, x2: l + pw, y1: y(t), y2: y(t), class: "grid" }));
+    for (const t of yt.ticks) labels.put(yt.label(t), "tick", [[l - 6, y(t) + 4, "end"]]);
+    const xt = xTicks || [];
+    // regular thinning: every k-th tick, k the smallest that leaves room between the widest labels
+    const widest = Math.max(0, ...xt.map(([, lab]) => size(lab, "tick").w));
+    const gap = xt.length > 1 ? Math.abs(x(xt[1][0]) - x(xt[0][0])) : Infinity;
+    const every = Math.max(1, Math.ceil((widest + 8) / gap));
+    xt.forEach(([v, lab], i) => {
+      if (i % every) return;
+      g.append(s("line", { x1: x(v), x2: x(v), y1: M.t + ph, y2: M.t + ph + 4, class: "axis" }));
+      labels.put(lab, "tick", [[x(v), M.t + ph + 17, "middle"]]);
+    });
+    g.append(s("rect", { x: l, y: M.t, width: pw, height: ph, class: "plotarea" }));
+    if (opts.yLabel) {
+      const z = size(opts.yLabel, "label"), cy = M.t + ph / 2;
+      // rotated a quarter turn: its box is the text's box turned about (12, cy)
+      labels.reserve({ x0: 12 - z.up, x1: 12 + z.down, y0: cy - z.w / 2, y1: cy + z.w / 2 });
+      svg.append(s("text", { x: 12, y: cy, class: "label", transform: `rotate(-90 12 ${cy})`, "text-anchor": "middle" }, opts.yLabel));
+    }
+    if (opts.xLabel) labels.put(opts.xLabel, "label", [[l + pw / 2, h - 4, "middle"]]);
+    return { svg, x, y, pw, ph, yt, w, h, l, labels };
   }
 
-  // horizontal reference lines with their label at the right: kind limit (dashed), control (dotted), mean (solid)
+  // horizontal reference lines with their label at the right, moved up or down to a free place: kind limit
+  // (dashed), control (dotted), mean (solid)
   function hlines(f, lines) {
-    const used = [];
     for (const l of lines || []) {
       if (l.y === null || l.y === undefined || !isFinite(l.y) || l.y < f.yt.lo || l.y > f.yt.hi) continue;
-      const yy = f.y(l.y);
-      f.svg.append(s("line", { x1: M.l, x2: M.l + f.pw, y1: yy, y2: yy, class: "ref " + (l.kind || "limit") }));
-      let ty = yy + 4;
-      while (used.some(u => Math.abs(u - ty) < 12)) ty += 12;  // keep labels of close lines readable
-      used.push(ty);
-      f.svg.append(s("text", { x: M.l + f.pw + 4, y: ty, class: "reflabel " + (l.kind || "limit") },
-                     l.text || `${l.label} ${fmt(l.y)}`));
+      const yy = f.y(l.y), x = f.l + f.pw + 4;
+      f.svg.append(s("line", { x1: f.l, x2: f.l + f.pw, y1: yy, y2: yy, class: "ref " + (l.kind || "limit") }));
+      const tries = [0, 1, -1, 2, -2, 3, -3].map(k => [x, yy + 4 + 12 * k]);
+      f.labels.put(l.text || `${l.label} ${fmt(l.y)}`, "reflabel " + (l.kind || "limit"), tries);
     }
+  }
+
+  // the legend in a row above the plot area (the right margin is for the reference lines' labels); items
+  // [label, cls] draw a line key, [label, cls, glyph] a point key
+  function legend(f, items) {
+    let x = f.l;
+    for (const [label, cls, glyph] of items.filter(it => it[0])) {
+      if (glyph === "circle") f.svg.append(s("circle", { cx: x + 6, cy: 10, r: 3, class: "dot" }));
+      else if (glyph) f.svg.append(s("path", { d: mark(glyph, x + 6, 11), class: "dot abnormal" }));
+      else f.svg.append(s("line", { x1: x, x2: x + 18, y1: 10, y2: 10, class: "series " + cls }));
+      const t = f.labels.put(label, "tick", [[x + (glyph ? 14 : 22), 14]]);
+      if (!t) break;
+      x += (glyph ? 14 : 22) + size(label, "tick").w + 14;
+    }
+  }
+
+  // point shapes: "tri" out of limits, "dia" out of control only
+  function mark(shape, cx, cy) {
+    return shape === "tri" ? `M${cx} ${cy - 7}L${cx + 6} ${cy + 4}L${cx - 6} ${cy + 4}Z`
+                           : `M${cx} ${cy - 6}L${cx + 5} ${cy}L${cx} ${cy + 6}L${cx - 5} ${cy}Z`;
   }
 
   // series: [{x:[], y:[], label, cls}] ; opts: xLabel, yLabel, hlines
@@ -105,19 +184,9 @@ const Charts = (() => {
       });
       f.svg.append(s("path", { d, class: "series s" + i + " " + (se.cls || "") }));
     });
-    hlines(f, opts.hlines);
     legend(f, opts.series.map((se, i) => [se.label, "s" + i]));
+    hlines(f, opts.hlines);
     return f.svg;
-  }
-
-  // the legend in a row above the plot area (the right margin is for the reference lines' labels)
-  function legend(f, items) {
-    let x = M.l;
-    items.filter(it => it[0]).forEach(([label, cls]) => {
-      f.svg.append(s("line", { x1: x, x2: x + 18, y1: 10, y2: 10, class: "series " + cls }));
-      f.svg.append(s("text", { x: x + 22, y: 14, class: "tick" }, label));
-      x += 34 + label.length * 6.5;
-    });
   }
 
   // bars: labels [..], groups [{label, values:[..]}] (one bar per group per label), hlines
@@ -125,8 +194,9 @@ const Charts = (() => {
     const n = opts.labels.length, k = opts.groups.length;
     const vals = opts.groups.flatMap(g => g.values);
     const yr = extent([...vals, 0, ...(opts.hlines || []).map(l => l.y)]);
-    const every = opts.labelEvery || 1;
-    const f = frame(opts, [0, n], yr, opts.labels.map((l, i) => [i + 0.5, l]).filter((_, i) => i % every === 0));
+    const f = frame(opts, [0, n], yr, opts.labels.map((l, i) => [i + 0.5, l]));
+    if (k > 1) legend(f, opts.groups.map((g, gi) => [g.label, "g" + gi + " bar-key"]));
+    hlines(f, opts.hlines);
     const bw = f.pw / n * 0.8 / k;
     opts.groups.forEach((g, gi) => g.values.forEach((v, i) => {
       if (v === null || v === undefined) return;
@@ -136,10 +206,8 @@ const Charts = (() => {
                             class: "bar g" + gi + (bad ? " abnormal" : "") });
       r.append(s("title", {}, `${opts.labels[i]} ${g.label || ""}: ${fmt(v)}`));
       f.svg.append(r);
-      if (bad) f.svg.append(s("text", { x: x0 + bw / 2, y: y0 - 4, "text-anchor": "middle", class: "flag" }, "▲"));
+      if (bad) f.labels.put("▲", "flag", [[x0 + bw / 2, y0 - 4, "middle"], [x0 + bw / 2, y1 + 14, "middle"]]);
     }));
-    hlines(f, opts.hlines);
-    if (k > 1) legend(f, opts.groups.map((g, gi) => [g.label, "g" + gi + " bar-key"]));
     return f.svg;
   }
 
@@ -155,37 +223,45 @@ const Charts = (() => {
       r.append(s("title", {}, `${fmt(e[i])} – ${fmt(e[i + 1])}: ${n}`));
       f.svg.append(r);
     });
-    vl.forEach((l, i) => {
-      f.svg.append(s("line", { x1: f.x(l.x), x2: f.x(l.x), y1: M.t, y2: M.t + f.ph, class: "ref " + (l.kind || "limit") }));
-      f.svg.append(s("text", { x: f.x(l.x) + 3, y: M.t + 12 + (i % 3) * 12, class: "reflabel " + (l.kind || "limit") },
-                     `${l.label} ${fmt(l.x)}`));
+    vl.forEach(l => {
+      const xx = f.x(l.x);
+      f.svg.append(s("line", { x1: xx, x2: xx, y1: M.t, y2: M.t + f.ph, class: "ref " + (l.kind || "limit") }));
+      const tries = [0, 1, 2, 3, 4, 5].flatMap(k => [[xx + 3, M.t + 12 + 12 * k], [xx - 3, M.t + 12 + 12 * k, "end"]]);
+      f.labels.put(`${l.label} ${fmt(l.x)}`, "reflabel " + (l.kind || "limit"), tries);
     });
     return f.svg;
+  }
+
+  // a label cut to fit `room` (user units), ending in "…"; "" when not even one character fits
+  function fit(label, cls, room) {
+    if (size(label, cls).w <= room) return label;
+    for (let n = label.length - 1; n > 0; n--) if (size(label.slice(0, n) + "…", cls).w <= room) return label.slice(0, n) + "…";
+    return "";
   }
 
   // pareto: labels, counts (descending), cumulative share 0..1
   function pareto(opts) {
     const n = opts.labels.length;
+    const slot = (W - 60 - M.r) / Math.max(1, n) - 6;  // about the frame's slot width, minus a gap
     const f = frame({ ...opts, cls: "pareto" }, [0, n], [0, Math.max(1, ...opts.counts)],
-                    opts.labels.map((l, i) => [i + 0.5, l.length > 14 ? l.slice(0, 13) + "…" : l]));
+                    opts.labels.map((l, i) => [i + 0.5, fit(l, "tick", slot)]));
+    const top = f.yt.hi, cy = c => f.y(c * top);
+    for (const p of [0, 0.5, 0.8, 1]) f.labels.put(`${Math.round(p * 100)} %`, "tick", [[f.l + f.pw + 4, cy(p) + 4]]);
     opts.counts.forEach((v, i) => {
       const r = s("rect", { x: f.x(i + 0.15), y: f.y(v), width: f.pw / n * 0.7, height: f.y(0) - f.y(v), class: "bar g0" });
       r.append(s("title", {}, `${opts.labels[i]}: ${v}`));
       f.svg.append(r);
-      f.svg.append(s("text", { x: f.x(i + 0.5), y: f.y(v) - 4, "text-anchor": "middle", class: "tick" }, v));
+      f.labels.put(String(v), "tick", [[f.x(i + 0.5), f.y(v) - 4, "middle"], [f.x(i + 0.5), f.y(v) + 14, "middle"]]);
     });
-    const top = f.yt.hi, cy = c => f.y(c * top);
     let d = "";
     opts.cumulative.forEach((c, i) => { d += (i ? "L" : "M") + f.x(i + 0.5) + " " + cy(c); });
     f.svg.append(s("path", { d, class: "series s1" }));
     opts.cumulative.forEach((c, i) => f.svg.append(s("circle", { cx: f.x(i + 0.5), cy: cy(c), r: 3, class: "dot" })));
-    for (const p of [0, 0.5, 0.8, 1]) {
-      f.svg.append(s("text", { x: M.l + f.pw + 4, y: cy(p) + 4, class: "tick" }, `${Math.round(p * 100)} %`));
-    }
     return f.svg;
   }
 
-  // control chart: points [{y, label, ooc, ool}], mean, ucl, lcl, low, high
+  // control chart: points [{y, label, ooc, ool}], mean, ucl, lcl, low, high. The shapes say which point is
+  // abnormal and the legend counts them; a few are also named beside the point when there is room.
   function control(opts) {
     const ys = opts.points.map(p => p.y);
     const refs = [opts.ucl, opts.lcl, opts.low, opts.high].filter(v => v !== null && v !== undefined);
@@ -193,20 +269,26 @@ const Charts = (() => {
     const n = opts.points.length;
     const xt = ticks(1, n, 6).ticks.filter(v => v >= 1 && v <= n && Number.isInteger(v)).map(v => [v - 1, String(v)]);
     const f = frame(opts, [0, Math.max(1, n - 1)], yr, xt);
+    const ool = opts.points.filter(p => p.ool).length, ooc = opts.points.filter(p => p.ooc && !p.ool).length;
+    legend(f, [["value", "", "circle"], ool ? [`outside the limits (${ool})`, "", "tri"] : [],
+               ooc ? [`out of control (${ooc})`, "", "dia"] : []]);
     let d = "";
     opts.points.forEach((p, i) => { d += (i ? "L" : "M") + f.x(i).toFixed(1) + " " + f.y(p.y).toFixed(1); });
     f.svg.append(s("path", { d, class: "series s0" }));
     hlines(f, [{ y: opts.high, label: "USL", kind: "limit" }, { y: opts.low, label: "LSL", kind: "limit" },
                { y: opts.ucl, label: "UCL", kind: "control" }, { y: opts.lcl, label: "LCL", kind: "control" },
                { y: opts.mean, label: "mean", kind: "mean" }]);
+    const named = ool + ooc <= 5;  // more than a few: the legend's count, and each point's tooltip
     opts.points.forEach((p, i) => {
       const cx = f.x(i), cy = f.y(p.y), bad = p.ool || p.ooc;
-      const mark = bad
-        ? s("path", { d: `M${cx} ${cy - 7}L${cx + 6} ${cy + 4}L${cx - 6} ${cy + 4}Z`, class: "dot abnormal" })
-        : s("circle", { cx, cy, r: 3, class: "dot" });
-      mark.append(s("title", {}, `${p.label}: ${fmt(p.y)}${p.ool ? " — outside the limits" : ""}${p.ooc ? " — out of control" : ""}`));
-      f.svg.append(mark);
-      if (bad) f.svg.append(s("text", { x: cx + 8, y: cy - 4, class: "flag" }, p.ool ? "out of limits" : "out of control"));
+      const m = bad ? s("path", { d: mark(p.ool ? "tri" : "dia", cx, cy), class: "dot abnormal" })
+                    : s("circle", { cx, cy, r: 3, class: "dot" });
+      m.append(s("title", {}, `${p.label}: ${fmt(p.y)}${p.ool ? " — outside the limits" : ""}${p.ooc ? " — out of control" : ""}`));
+      f.svg.append(m);
+      if (bad && named) {
+        f.labels.put(p.ool ? "out of limits" : "out of control", "flag",
+                     [[cx + 8, cy - 4], [cx - 8, cy - 4, "end"], [cx + 8, cy + 14], [cx - 8, cy + 14, "end"]]);
+      }
     });
     return f.svg;
   }

@@ -1,8 +1,28 @@
-// Quality analytics: yield per bucket, failure Pareto, control chart + histogram of a chosen parameter, Cpk.
+// Quality analytics: yield per bucket, failure Pareto, control chart + histogram of a chosen quantity, and
+// Cpk of every quantity, worst first (the worst is charted first).
 "use strict";
 
 const fm = v => Charts.fmt(v);
 const pct = v => v === null || v === undefined ? null : 100 * v;
+// the catalog's units as people write them (station/recipes/words.py does the same for the plain words)
+const UNITS = { "ug/sqrtHz": "µg/√Hz", "deg/s/sqrtHz": "°/s/√Hz", deg: "°", "deg/s": "°/s", degC: "°C", z: "σ (z-score)" };
+const unitText = u => u === null || u === undefined || u === "" ? "" : UNITS[u] || u;
+
+// Bars narrower than a few pixels and labels on top of each other tell nothing: at most MAX_BARS buckets are
+// drawn, consecutive ones added up (the counts add exactly: each unit is in the bucket of its first attempt).
+const MAX_BARS = 42;
+function coarsen(buckets, hourly) {
+  const steps = hourly ? [1, 2, 3, 4, 6, 8, 12, 24] : [1, 2, 3, 7, 14, 28, 56];
+  const k = steps.find(n => buckets.length / n <= MAX_BARS) || Math.ceil(buckets.length / MAX_BARS);
+  const out = [];
+  for (let i = 0; i < buckets.length; i += k) {
+    const part = buckets.slice(i, i + k), sum = key => part.reduce((a, b) => a + b[key], 0);
+    const units = sum("units"), fp = sum("first_pass"), final = sum("final_pass");
+    out.push({ start: part[0].start, units, first_pass: fp, final_pass: final,
+               first_pass_yield: units ? fp / units : null, final_yield: units ? final / units : null });
+  }
+  return { k, buckets: out };
+}
 
 function win() {
   const p = new URLSearchParams();
@@ -20,17 +40,21 @@ async function yieldChart() {
   const p = win(); p.set("bucket", document.getElementById("bucket").value);
   const y = await api("GET", "/api/v1/analytics/yield?" + p);
   const hourly = y.bucket === "hour";
-  const labels = y.buckets.map(b => hourly ? b.start.slice(5, 13).replace("T", " ") + "h" : b.start.slice(5, 10));
+  const c = coarsen(y.buckets, hourly);
+  const daily = !hourly || c.k % 24 === 0;
+  const labels = c.buckets.map(b => daily ? b.start.slice(5, 10) : b.start.slice(5, 13).replace("T", " ") + "h");
   const box = document.getElementById("yield");
   box.replaceChildren(Charts.bars({
-    title: "yield over time", labels, yLabel: "%", labelEvery: Math.ceil(labels.length / 12),
-    groups: [{ label: "first pass", values: y.buckets.map(b => pct(b.first_pass_yield)) },
-             { label: "final", values: y.buckets.map(b => pct(b.final_yield)) }],
+    title: "yield over time", labels, yLabel: "%",
+    groups: [{ label: "first pass", values: c.buckets.map(b => pct(b.first_pass_yield)) },
+             { label: "final", values: c.buckets.map(b => pct(b.final_yield)) }],
     hlines: [{ y: 100, text: "100 %", kind: "mean" }],
   }));
+  box.dataset.buckets = c.buckets.length;
+  const size = c.k === 1 ? "" : ` Each bar adds up ${c.k} ${hourly ? "hours" : "days"} (${y.buckets.length} ${hourly ? "hourly" : "daily"} buckets are too many to draw).`;
   const t = y.total;
   document.getElementById("yieldtotal").textContent = t.units
-    ? `${t.units} units: first-pass yield ${fm(100 * t.first_pass_yield)} % (${t.first_pass}), final yield ${fm(100 * t.final_yield)} % (${t.final_pass}). Buckets are UTC; empty buckets have no bar.`
+    ? `${t.units} units: first-pass yield ${fm(100 * t.first_pass_yield)} % (${t.first_pass}), final yield ${fm(100 * t.final_yield)} % (${t.final_pass}). Buckets are UTC; empty buckets have no bar.${size}`
     : "No unit had its first attempt in this window.";
   document.getElementById("windowinfo").textContent = `${fmtTime(y.window.since)} – ${fmtTime(y.window.until)}`;
 }
@@ -62,18 +86,19 @@ async function paramCharts() {
   const o = JSON.parse(opt.value);
   const [c, h] = await Promise.all([api("GET", "/api/v1/analytics/control-chart?" + paramQuery(o)),
                                     api("GET", "/api/v1/analytics/histogram?" + paramQuery(o))]);
-  const lim = c.limits;
+  const lim = c.limits, unit = unitText(lim.unit);
   cbox.replaceChildren(Charts.control({
-    title: `control chart of ${o.name}`, yLabel: lim.unit || "", xLabel: "run, in time order",
+    title: `control chart of ${o.name}`, yLabel: unit, xLabel: "run, in time order",
     points: c.points.map(p => ({ y: p.value, label: `${p.serial} #${p.attempt} ${fmtTime(p.at)}`, ooc: p.out_of_control, ool: p.out_of_limits })),
     mean: c.mean, ucl: c.ucl, lcl: c.lcl, low: lim.low, high: lim.high }));
   hbox.replaceChildren(Charts.histogram({
-    title: `histogram of ${o.name}`, edges: h.edges, counts: h.counts, yLabel: "runs", xLabel: lim.unit || "",
+    title: `histogram of ${o.name}`, edges: h.edges, counts: h.counts, yLabel: "runs", xLabel: unit,
     vlines: [{ x: lim.low, label: "LSL", kind: "limit" }, { x: lim.high, label: "USL", kind: "limit" },
              { x: h.mean, label: "mean", kind: "mean" }] }));
   const bad = c.points.filter(p => p.out_of_limits).length, ooc = c.points.filter(p => p.out_of_control).length;
   document.getElementById("paramstats").replaceChildren(
-    `n ${c.n}${c.truncated ? " (latest)" : ""}, mean ${fm(c.mean)}, σ ${fm(c.sigma)}, UCL ${fm(c.ucl)}, LCL ${fm(c.lcl)}, ` +
+    `n ${c.n}${c.truncated ? " (latest)" : ""}, mean ${fm(c.mean)}, σ ${fm(c.sigma)}, UCL ${fm(c.ucl)}, LCL ${fm(c.lcl)}` +
+    (c.bounds.lower !== null && c.lcl === c.bounds.lower ? " (the physical bound)" : "") + ", " +
     (lim.low === null && lim.high === null ? "no limits" : `limits ${fm(lim.low)} … ${fm(lim.high)}${lim.limits_vary ? " (vary)" : ""}`) +
     `, Cpk ${fm(c.cpk)} `,
     bad ? el("span", { class: "fail" }, `${bad} outside the limits `) : "",
@@ -88,9 +113,16 @@ async function names() {
   sel.replaceChildren(
     el("optgroup", { label: "Calibration parameters" }, params.map(n => el("option", { value: JSON.stringify(n) }, `${n.name} (${n.source})`))),
     el("optgroup", { label: "Measurements" }, meas.map(n => el("option", { value: JSON.stringify(n) }, n.name))));
-  const first = [...sel.options].findIndex(o => { const v = JSON.parse(o.value); return v.name === "gyro.bias.x" && v.source === "unit"; });
   if (keep && [...sel.options].some(o => o.value === keep)) sel.value = keep;
-  else if (first >= 0) sel.selectedIndex = first;
+  return !!keep && sel.value === keep;
+}
+
+// the option charting a Cpk row: its measurement, else the parameter of its source
+function optionOf(q) {
+  return [...document.getElementById("param").options].findIndex(o => {
+    const v = JSON.parse(o.value);
+    return v.name === q.name && (q.kind === "measurement" ? v.table === "measurement" : v.table === "parameter" && v.source === q.source);
+  });
 }
 
 function cpkClass(v) { return v === null ? "" : v < 1 ? "fail" : v < 1.33 ? "warnmark" : ""; }
@@ -98,26 +130,32 @@ function cpkClass(v) { return v === null ? "" : v < 1 ? "fail" : v < 1.33 ? "war
 async function cpkTable() {
   const r = await api("GET", "/api/v1/analytics/cpk?" + win());
   const body = document.querySelector("#cpk tbody");
-  // worst capability first; parameters without limits (no Cpk) last
-  const rows = r.parameters.slice().sort((a, b) => (a.cpk === null) - (b.cpk === null) || (a.cpk ?? 0) - (b.cpk ?? 0)
-                                                   || a.name.localeCompare(b.name));
-  body.replaceChildren(...rows.map(p => el("tr", { class: "clickable", onclick: () => {
-      const sel = document.getElementById("param");
-      const i = [...sel.options].findIndex(o => { const v = JSON.parse(o.value); return v.table === "parameter" && v.name === p.name && v.source === p.source; });
-      if (i >= 0) { sel.selectedIndex = i; paramCharts().catch(fail); }
+  const num = (v, cls) => el("td", { class: "num" + (cls ? " " + cls : "") }, v);
+  const cpkCell = v => num(v === null ? "–" : el("span", { class: cpkClass(v) }, fm(v)));
+  // the server ranks them: worst Cpk (the unit's or the host's) first, quantities without limits last
+  body.replaceChildren(...r.quantities.map(q => el("tr", { class: "clickable", "data-name": q.name, onclick: () => {
+      const i = optionOf(q);
+      if (i >= 0) { document.getElementById("param").selectedIndex = i; paramCharts().catch(fail); }
       document.getElementById("param").scrollIntoView({ block: "center" });
     } },
-    el("td", {}, p.name), el("td", {}, p.source), el("td", { class: "num" }, p.n), el("td", { class: "num" }, fm(p.mean)),
-    el("td", { class: "num" }, fm(p.sigma)), el("td", { class: "num" }, fm(p.min)), el("td", { class: "num" }, fm(p.max)),
-    el("td", { class: "num" }, p.low === null ? "" : fm(p.low)), el("td", { class: "num" }, p.high === null ? "" : fm(p.high)),
-    el("td", { class: "num" }, p.cpk === null ? "–" : el("span", { class: cpkClass(p.cpk) }, fm(p.cpk))))));
+    el("td", {}, q.name, q.kind === "parameter" ? el("span", { class: "muted" }, ` (${q.source}'s parameter)`) : null),
+    el("td", { class: "unit" }, unitText(q.unit)), num(q.n), num(fm(q.mean)), num(fm(q.sigma)), num(fm(q.min)), num(fm(q.max)),
+    num(q.low === null ? "" : fm(q.low)), num(q.high === null ? "" : fm(q.high)), cpkCell(q.cpk),
+    num(q.host ? fm(q.host.mean) : ""), q.host ? cpkCell(q.host.cpk) : num(""),
+    num(q.host_minus_unit === null ? "" : fm(q.host_minus_unit)))));
+  return r.quantities;
 }
 
 async function all() {
   document.getElementById("message").hidden = true;
   try {
-    await names();
-    await Promise.all([yieldChart(), paretoChart(), paramCharts(), cpkTable()]);
+    const [kept, qs] = await Promise.all([names(), cpkTable()]);
+    if (!kept) {  // chart what matters most: the worst capability
+      const worst = qs.find(q => q.cpk !== null || (q.host && q.host.cpk !== null));
+      const i = worst ? optionOf(worst) : -1;
+      if (i >= 0) document.getElementById("param").selectedIndex = i;
+    }
+    await Promise.all([yieldChart(), paretoChart(), paramCharts()]);
   } catch (e) { fail(e); }
 }
 

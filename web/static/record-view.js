@@ -14,14 +14,38 @@ const RV = (() => {
       ["Recipe", `${rec.recipe_name} ${rec.recipe_version}`], ["Software", rec.software_version],
       ["Fixture", rec.fixture_id], ["Recipe SHA-256", el("span", { class: "mono" }, rec.recipe_sha256.slice(0, 16) + "…")],
     ];
-    if (rec.failure_code) rows.unshift(["Failure", el("span", { class: "fail" }, `${rec.failure_code}: ${rec.failure_message || ""}`)]);
+    if (rec.failure_code) rows.unshift(["Failure", failure(rec)]);
     if (rec.effective_outcome !== rec.outcome) {
       rows.unshift(["Effective outcome", el("span", {}, badge(rec.effective_outcome), " (by disposition; recorded ", badge(rec.outcome), ")")]);
     }
     return el("table", { class: "data facts" }, el("tbody", {}, rows.map(([k, v]) => el("tr", {}, el("th", {}, k), el("td", {}, v)))));
   }
 
-  function measurements(ms) {
+  // The failure in plain words and what to do, the station's own message below it for a technician; the
+  // message names the code itself ("noise.accel = 3025 ug/sqrtHz is outside …"), so it is not said twice.
+  function failure(rec) {
+    const w = rec.failure_words || {}, msg = rec.failure_message || "";
+    const station = msg.startsWith(rec.failure_code) ? msg : `${rec.failure_code}${msg ? ": " + msg : ""}`;
+    return el("span", { class: "failure" }, w.plain ? el("span", { class: "fail" }, w.plain) : null,
+      w.action ? el("span", {}, ` — ${w.action}`) : null,
+      el("span", { class: w.plain ? "muted mono station-msg" : "fail" }, w.plain ? ` (${station})` : station));
+  }
+
+  // What failed, first: each failing measurement in plain words with its numbers
+  function failingList(rec) {
+    if (!rec.failing_words || !rec.failing_words.length) return null;
+    // the one that decided the verdict (the failure code) first
+    const fs = [...rec.failing_words].sort((a, b) => (b.name === rec.failure_code) - (a.name === rec.failure_code));
+    return el("div", { class: "failing-first" }, el("h3", {}, `Failing (${fs.length})`),
+      el("ul", { class: "failing-list" }, fs.map(f => el("li", { "data-name": f.name },
+        el("span", { class: "fail" }, f.plain || f.name), f.action ? ` — ${f.action}` : "",
+        el("span", { class: "muted mono" }, ` ${f.name}`)))));
+  }
+
+  function measurements(ms, code) {
+    // failing first, then in the station's order
+    ms = [...ms.filter(m => m.outcome === "FAIL"), ...ms.filter(m => m.outcome !== "FAIL")];
+    ms = [...ms.filter(m => m.name === code), ...ms.filter(m => m.name !== code)];
     const body = ms.map(m => {
       const failing = m.outcome === "FAIL";
       return el("tr", { class: failing ? "failing" : "", "data-name": m.name },
@@ -85,13 +109,14 @@ const RV = (() => {
         bad: (val, i, g) => get(p.verify[i], g ? "pitch_err" : "roll_err").outcome === "FAIL",
         hlines: [{ y: angle.high, label: "high", kind: "limit" }, { y: angle.low, label: "low", kind: "limit" }],
       })));
-      const vec = lim("vector_err");
+      const vec = lim("vector_err"), norm = lim("norm_err");
       out.push(plot("Verification errors per pose (mg)", Charts.bars({
         labels: poses, yLabel: "mg", title: "verification norm and vector errors",
         groups: [{ label: "norm", values: p.verify.map(v => get(v, "norm_err").value) },
                  { label: "vector", values: p.verify.map(v => get(v, "vector_err").value) }],
         bad: (val, i, g) => get(p.verify[i], g ? "vector_err" : "norm_err").outcome === "FAIL",
-        hlines: [{ y: vec.high, label: "vector high", kind: "limit" }],
+        hlines: [{ y: vec.high, label: "vector high", kind: "limit" }, { y: norm.high, label: "norm high", kind: "limit" },
+                 { y: norm.low, label: "norm low", kind: "limit" }],
       })));
     }
     if (p.trace.t.length) {
@@ -127,16 +152,36 @@ const RV = (() => {
       el("thead", {}, el("tr", {}, ["When", "Who", "Kind", "New outcome", "Justification", "Details"].map(h => el("th", {}, h)))),
       el("tbody", {}, ds.map(d => el("tr", {}, el("td", {}, fmtTime(d.at)), el("td", {}, d.actor), el("td", {}, d.kind),
         el("td", {}, d.new_outcome ? badge(d.new_outcome) : ""), el("td", {}, d.justification),
-        el("td", { class: "mono" }, d.details ? JSON.stringify(d.details) : "")))));
+        el("td", {}, d.details ? Object.entries(d.details).map(([k, v]) => `${k} → ${said(v)}`).join("; ") : "")))));
+  }
+
+  // An audit event in words: what changed, by whom, and why. A disposition's event carries the decision
+  // itself; any other action lists the fields that changed, old → new.
+  const KINDS = { override: "Overrode the outcome", retest: "Allowed one more attempt (retest)", scrap: "Scrapped the unit",
+                  correction: "Corrected the record" };
+  const said = v => v === null || v === undefined ? "nothing" : typeof v === "object" ? Object.entries(v).map(([k, x]) => `${k} ${said(x)}`).join(", ") : String(v);
+  function auditWords(a) {
+    const before = a.before || {}, after = a.after || {};
+    if (a.action.startsWith("disposition.") && after.kind) {
+      const what = [KINDS[after.kind] || `Disposition ${after.kind}`];
+      if (after.kind === "override") what[0] += `: ${before.outcome || "?"} → ${after.new_outcome}`;
+      if (after.kind === "correction" && after.details) {
+        what[0] += ": " + Object.entries(after.details).map(([k, v]) => `${k} → ${said(v)}`).join("; ");
+      }
+      return [what[0] + ".", after.justification ? el("span", { class: "why" }, ` Why: “${after.justification}”`) : null];
+    }
+    const keys = [...new Set([...Object.keys(before), ...Object.keys(after)])]
+      .filter(k => JSON.stringify(before[k]) !== JSON.stringify(after[k]));
+    return [`${a.action.replace(/[._]/g, " ")}${keys.length ? ": " : ""}` +
+            keys.map(k => `${k} ${k in before ? said(before[k]) + " → " : ""}${said(after[k])}`).join("; ")];
   }
 
   function audit(events) {
     if (!events) return null;
     return el("div", {}, el("h3", {}, "Audit trail"), events.length ? el("table", { class: "data audit" },
-      el("thead", {}, el("tr", {}, ["Seq", "When", "Who", "Action", "Before", "After"].map(h => el("th", {}, h)))),
-      el("tbody", {}, events.map(a => el("tr", {}, el("td", { class: "num" }, a.seq), el("td", {}, fmtTime(a.at)),
-        el("td", {}, a.actor), el("td", {}, a.action), el("td", { class: "mono" }, a.before ? JSON.stringify(a.before) : ""),
-        el("td", { class: "mono" }, a.after ? JSON.stringify({ kind: a.after.kind, new_outcome: a.after.new_outcome }) : "")))))
+      el("thead", {}, el("tr", {}, ["When", "Who", "What"].map(h => el("th", {}, h)))),
+      el("tbody", {}, events.map(a => el("tr", { "data-seq": a.seq, title: `audit event ${a.seq}, ${a.action}` },
+        el("td", {}, fmtTime(a.at)), el("td", {}, a.actor), el("td", {}, auditWords(a))))))
       : el("p", { class: "muted" }, "No audit events for this run."));
   }
 
@@ -181,11 +226,12 @@ const RV = (() => {
   // The whole detail of one attempt; plots are read when `box` is shown (call the returned loader).
   function detail(rec, canDispose, onDone) {
     const plots = el("div", { class: "plots" });
-    const node = el("div", { class: "detail" },
-      el("div", { class: "tables" }, facts(rec), el("div", {}, download(rec))),
+    // what failed leads; the measurements (failing first) beside the run's facts, so both are above the fold
+    const node = el("div", { class: "detail" }, failingList(rec),
       el("div", { class: "tables" },
-        el("div", {}, el("h3", {}, `Measurements (${rec.measurements.length}${rec.failing.length ? `, ${rec.failing.length} failing` : ""})`), measurements(rec.measurements)),
-        el("div", {}, el("h3", {}, "Parameters: unit and host"), parameters(rec.parameter_pairs))),
+        el("div", {}, el("h3", {}, `Measurements (${rec.measurements.length}${rec.failing.length ? `, ${rec.failing.length} failing` : ""})`), measurements(rec.measurements, rec.failure_code)),
+        el("div", {}, facts(rec), download(rec))),
+      el("h3", {}, "Parameters: unit and host"), parameters(rec.parameter_pairs),
       el("h3", {}, "Plots from the recording"), plots,
       el("h3", {}, "Dispositions"), dispositions(rec.dispositions),
       audit(rec.audit),
