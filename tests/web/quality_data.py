@@ -3,15 +3,16 @@
 The real station calibrates one simulated plate of 8 units (seed 11; slots 2 and 6 noisy, so they fail
 noise.accel, the line's top failure; slot 4 with the gyro-bias defect) into a SQLite store. Those 8 runs are
 kept as they are (now, their own serials, their MCAP recording), and their records are written again by the
-store's own `write_run` under new serials (NTW…) at 4 units an hour over the 7 days before, so the quality
-page has what a week looks like: 168 hourly buckets, hundreds of points on a control chart, many of them out of
-limits. Only the copies' times, serials and run ids differ from what the station wrote; their recording is the
-plate's, which has no unit of their serial (their run pages have no plots, the originals' do). About 30 s of
-CPU, once per session."""
+store's own `write_run` under new serials (NTW…), 4 units an hour drawn at random from the 8, over the 7 days
+before: the quality page gets what a week looks like (168 hourly buckets, hundreds of points on a control
+chart, many of them out of limits). Only the copies' times, serials and run ids differ from what the station
+wrote; their recording is the plate's, which has no unit of their serial (their run pages have no plots, the
+originals' do). About 25 s of CPU, once per session."""
 
 from __future__ import annotations
 
 import asyncio
+import random
 import uuid
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -73,10 +74,10 @@ def _make(root: Path) -> WeekData:
                                   ideal_fixture=True))
         originals = sorted(keep.records, key=lambda r: r.slot)
         start = originals[0].started_at - timedelta(hours=HOURS)
-        n = 0
+        n, pick = 0, random.Random(11)  # the plate's units in a random order, as a line's mix would come
         for h in range(HOURS):
             for k in range(PER_HOUR):
-                rec = originals[(h * PER_HOUR + k) % UNITS]
+                rec = pick.choice(originals)
                 n += 1
                 store.write_run(_copy(rec, f"NTW{n:07d}", start + timedelta(hours=h, minutes=k * 12)))
     finally:

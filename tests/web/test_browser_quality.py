@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import sqlite3
 import statistics
+from datetime import timedelta
 from pathlib import Path
 
 import pytest
@@ -68,10 +69,12 @@ def _values(db: Path, name: str) -> list[float]:
 
 def test_cpk_has_every_measurement_once_worst_first_with_units(week_dashboard, week_data):
     base, _, store = week_dashboard
+    t0 = week_data.originals[0].started_at
+    every = {"since": (t0 - timedelta(hours=qd.HOURS + 1)).isoformat(), "until": (t0 + timedelta(hours=1)).isoformat()}
     with session(base, "quinn") as c:
-        r = c.get(A + "/cpk").json()
+        r = c.get(A + "/cpk", params=every).json()
         chart = c.get(A + "/control-chart", params={"name": "noise.accel", "table": "measurement",
-                                                    "limit": 5000}).json()
+                                                    "limit": 5000, **every}).json()
     rows = r["quantities"]
     names = [q["name"] for q in rows]
     assert len(names) == len(set(names))  # one row per quantity
@@ -125,9 +128,9 @@ def test_quality_page_ranks_and_its_chart_labels_never_overlap(browser, week_das
         label = f"document.querySelector('#{box} svg.chart').getAttribute('aria-label')"
         wait_js(page, f"{label} === '{what} of noise.accel'")
     assert page.locator("#control path.dot.abnormal").count() > 100
-    refs = page.locator("#control text.reflabel").all_inner_texts()
+    refs = page.locator("#control text.reflabel").all_text_contents()
     assert "LCL 0" in refs and not any(t.startswith("LCL -") for t in refs)
-    assert any(t.startswith("outside the limits (") for t in page.locator("#control text").all_inner_texts())
+    assert any(t.startswith("outside the limits (") for t in page.locator("#control text").all_text_contents())
     for sel in ("#control svg.chart", "#histogram svg.chart", "#pareto svg.chart", "#yield svg.chart"):
         _labels_clear(page, sel, 8)
     # hourly buckets over 7 days: added up into bars a person can see, labels apart
@@ -172,7 +175,7 @@ def test_run_page_leads_with_what_failed_in_words(browser, week_dashboard, week_
     assert fail_row.count("noise.accel") == 1 and "Accelerometer too noisy" in fail_row
     # the ±2 mg norm limits are drawn on the norm bars, and no chart's labels overlap
     mg = page.locator("svg.chart[aria-label='verification norm and vector errors']")
-    refs = mg.locator("text.reflabel").all_inner_texts()
+    refs = mg.locator("text.reflabel").all_text_contents()
     assert "norm high 2" in refs and "norm low -2" in refs
     _labels_clear(page, ".plots svg.chart", 40)
     # a disposition, then the audit trail reads as words

@@ -1,6 +1,6 @@
 """The records pages in headless Chromium (Debian's, driven by playwright): quality finds a unit by a scanned
 serial, opens its attempts and plots, downloads the MCAP and appends a disposition; an operator is not offered
-the form and is refused by the server. Screenshots of the four pages go to docs/screenshots/ when
+the form and is refused by the server. Screenshots of the records and unit pages go to docs/screenshots/ when
 NTARS_SCREENSHOTS=1 (else to the test's temporary directory, so the pages are still rendered)."""
 
 from __future__ import annotations
@@ -118,15 +118,6 @@ def test_screenshots_of_the_records_pages(browser, records_dashboard, records_da
     page.locator("details.attempt[data-attempt='1'] summary").click()
     page.locator("details.attempt[data-attempt='1'] .plots svg.chart").first.wait_for()
     page.screenshot(path=str(out / "unit.png"), full_page=True)
-    run = records_data.run_of(FAILING, 1)
-    page.goto(f"{base}/runs/{run['run_id']}")
-    page.locator(".plots svg.chart").first.wait_for()
-    page.screenshot(path=str(out / "run.png"), full_page=True)
-    page.goto(f"{base}/quality")
-    page.locator("#control svg.chart").wait_for()
-    page.locator("#pareto svg.chart").wait_for()
-    wait_js(page, "document.querySelectorAll('#cpk tbody tr').length > 10")
-    page.screenshot(path=str(out / "quality.png"), full_page=True)
-    for name in ("records", "unit", "run", "quality"):
+    for name in ("records", "unit"):  # the run and quality pages: tests/web/test_browser_quality.py, at 1920×1080
         assert (out / f"{name}.png").stat().st_size > 10_000
     ctx.close()

@@ -54,7 +54,7 @@ const Charts = (() => {
       return { x0, x1: x0 + z.w, y0: y - z.up, y1: y + z.down };
     };
     const free = b => b.x0 >= -0.5 && b.x1 <= w + 0.5 && b.y0 >= -0.5 && b.y1 <= h + 0.5 &&
-      !boxes.some(o => b.x0 < o.x1 + 1 && o.x0 < b.x1 + 1 && b.y0 < o.y1 + 1 && o.y0 < b.y1 + 1);
+      !boxes.some(o => b.x0 < o.x1 + 0.5 && o.x0 < b.x1 + 0.5 && b.y0 < o.y1 + 0.5 && o.y0 < b.y1 + 0.5);
     // tries each [x, y, anchor] in turn; returns the text element, or null when none is free
     function put(text, cls, tries, extra) {
       for (const [x, y, anchor] of tries) {
@@ -121,7 +121,7 @@ const Charts = (() => {
     xt.forEach(([v, lab], i) => {
       if (i % every) return;
       g.append(s("line", { x1: x(v), x2: x(v), y1: M.t + ph, y2: M.t + ph + 4, class: "axis" }));
-      labels.put(lab, "tick", [[x(v), M.t + ph + 17, "middle"]]);
+      labels.put(lab, "tick", [[x(v), M.t + ph + 18, "middle"]]);
     });
     g.append(s("rect", { x: l, y: M.t, width: pw, height: ph, class: "plotarea" }));
     if (opts.yLabel) {
@@ -293,5 +293,9 @@ const Charts = (() => {
     return f.svg;
   }
 
-  return { line, bars, histogram, pareto, control, fmt };
+  // the catalog's units as people write them (station/recipes/words.py writes them the same way)
+  const UNITS = { "ug/sqrtHz": "µg/√Hz", "deg/s/sqrtHz": "°/s/√Hz", deg: "°", "deg/s": "°/s", degC: "°C", z: "σ (z-score)" };
+  const unit = u => u === null || u === undefined ? "" : UNITS[u] || u;
+
+  return { line, bars, histogram, pareto, control, fmt, unit };
 })();

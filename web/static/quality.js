@@ -4,9 +4,7 @@
 
 const fm = v => Charts.fmt(v);
 const pct = v => v === null || v === undefined ? null : 100 * v;
-// the catalog's units as people write them (station/recipes/words.py does the same for the plain words)
-const UNITS = { "ug/sqrtHz": "µg/√Hz", "deg/s/sqrtHz": "°/s/√Hz", deg: "°", "deg/s": "°/s", degC: "°C", z: "σ (z-score)" };
-const unitText = u => u === null || u === undefined || u === "" ? "" : UNITS[u] || u;
+const unitText = Charts.unit;
 
 // Bars narrower than a few pixels and labels on top of each other tell nothing: at most MAX_BARS buckets are
 // drawn, consecutive ones added up (the counts add exactly: each unit is in the bucket of its first attempt).

@@ -51,7 +51,7 @@ const RV = (() => {
       return el("tr", { class: failing ? "failing" : "", "data-name": m.name },
         el("td", {}, m.name),
         el("td", { class: "num" + (failing ? " fail" : "") }, f(m.value)),
-        el("td", {}, m.unit),
+        el("td", {}, Charts.unit(m.unit)),
         el("td", { class: "num" }, m.low === null ? "" : f(m.low)),
         el("td", { class: "num" }, m.high === null ? "" : f(m.high)),
         el("td", {}, failing ? el("span", { class: "fail" }, "FAIL") : el("span", { class: m.outcome === "SKIP" ? "muted" : "" }, m.outcome)));
@@ -67,7 +67,7 @@ const RV = (() => {
       el("thead", {}, el("tr", {}, ["Parameter", "Unit's value", "Host's value", "Host σ", "Host − unit"].map((h, i) =>
         el("th", { class: i ? "num" : "" }, h)))),
       el("tbody", {}, pairs.map(p => el("tr", {},
-        el("td", {}, p.name, p.unit ? el("span", { class: "muted" }, ` ${p.unit}`) : null),
+        el("td", {}, p.name, p.unit ? el("span", { class: "muted" }, ` ${Charts.unit(p.unit)}`) : null),
         el("td", { class: "num" }, f(p.unit_value)), el("td", { class: "num" }, f(p.host_value)),
         el("td", { class: "num" }, f(p.host_sigma)), el("td", { class: "num" }, f(p.difference)))))));
   }
