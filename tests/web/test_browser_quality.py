@@ -178,6 +178,7 @@ def test_run_page_leads_with_what_failed_in_words(browser, week_dashboard, week_
     refs = mg.locator("text.reflabel").all_text_contents()
     assert "norm high 2" in refs and "norm low -2" in refs
     _labels_clear(page, ".plots svg.chart", 40)
+    page.screenshot(path=str(_shots(tmp_path) / "run.png"))  # what 1920×1080 shows first
     # a disposition, then the audit trail reads as words
     form = page.locator("form.disposition")
     form.locator("select[name=kind]").select_option("override")
@@ -190,8 +191,6 @@ def test_run_page_leads_with_what_failed_in_words(browser, week_dashboard, week_
     row = page.locator("table.audit tbody tr").first.inner_text()
     assert "quinn" in row and "Overrode the outcome: FAIL → PASS." in row
     assert "Why: “noise from a loose fixture screw, re-measured on the bench”" in row
-    page.evaluate("window.scrollTo(0, 0)")
-    page.screenshot(path=str(_shots(tmp_path) / "run.png"))
     ctx.close()
 
 
