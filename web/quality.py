@@ -38,18 +38,18 @@ def quantities(params: list[dict], meas: list[dict]) -> list[dict]:
     by_param: dict[str, dict[str, dict]] = {}
     for p in params:
         by_param.setdefault(p["name"], {})[p["source"]] = p
-    rows = []
+    rows: list[dict] = []
     limits_of = {m["name"]: m for m in meas}
     for name in sorted(set(limits_of) | set(by_param)):
         m, sides = limits_of.get(name), by_param.get(name, {})
-        own = m or sides.get("unit") or sides.get("host")
+        own = m or sides.get("unit") or sides["host"]  # a name comes from one of them, so one is there
         host = sides.get("host") if own is not sides.get("host") else None
         unit_est = sides.get("unit")
         entry = catalog_entry(name)
         row = {"name": name, "kind": "measurement" if m else "parameter", "source": None if m else own["source"],
                "unit": entry.unit if entry else (own.get("unit") or None),
                "low": own["low"], "high": own["high"], "limits_vary": own["limits_vary"],
-               **_side(own), "host": _side(host),
+               **{k: own[k] for k in STATS}, "host": _side(host),
                # the host's estimate against the unit's own (its parameter; else what was judged)
                "host_minus_unit": None if host is None else host["mean"] - (unit_est or own)["mean"]}
         rows.append(row)
