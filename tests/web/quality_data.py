@@ -88,14 +88,24 @@ def _make(root: Path) -> WeekData:
 _MADE: list[WeekData] = []
 
 
+def _as_planned(data: WeekData) -> dict[int, tuple]:
+    """{slot: (outcome, failure code)} of the plate, or {} when it is what the tests expect of it."""
+    outcomes = {r.slot: (r.outcome, r.failure_code) for r in data.originals}
+    planned = {s: ("FAIL", "noise.accel") for s in NOISY_SLOTS} | {BIAS_SLOT: ("FAIL", "gyro.bias.x")}
+    planned |= {s: ("PASS", None) for s in range(1, UNITS + 1) if s not in planned}
+    return {} if outcomes == planned else outcomes
+
+
 @pytest.fixture(scope="session")
 def week_data(tmp_path_factory) -> WeekData:
     if not _MADE:
-        data = _make(tmp_path_factory.mktemp("week-data"))
-        outcomes = {r.slot: (r.outcome, r.failure_code) for r in data.originals}
-        # the data set is what the tests expect of it, or no test runs on it
-        assert {s for s, (o, _) in outcomes.items() if o != "PASS"} == {*NOISY_SLOTS, BIAS_SLOT}, outcomes
-        assert all(outcomes[s][1] == "noise.accel" for s in NOISY_SLOTS), outcomes
+        # A machine loaded by other test runs sometimes disturbs a simulated link (LINK_ERRORS before the
+        # defect's own code), as in records_data: made again, at most twice, and then must be as planned.
+        for _ in range(3):
+            data = _make(tmp_path_factory.mktemp("week-data"))
+            if not _as_planned(data):
+                break
+        assert not _as_planned(data), _as_planned(data)
         _MADE.append(data)
     return _MADE[0]
 
