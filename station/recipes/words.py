@@ -12,6 +12,8 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+from station.recipes.catalog import ALSO_REPORTED
+
 RETEST = "retest once; if it fails again, scrap the unit"
 TECH = "call a technician"
 
@@ -129,8 +131,9 @@ def words_for(code: str) -> Words | None:
         if code in table:
             return table[code]
     hits = [k for t in (CODE_WORDS, MEASUREMENT_WORDS) for k in t if "*" in k and fnmatch.fnmatchcase(code, k)]
-    if not hits:
-        return None
+    if not hits:  # judged against another's limit (a verify turn's own error): that one's words
+        alias = next((to for pat, to in ALSO_REPORTED.items() if fnmatch.fnmatchcase(code, pat)), None)
+        return words_for(alias) if alias is not None else None
     key = max(hits, key=lambda k: len(k.replace("*", "")))
     return CODE_WORDS.get(key) or MEASUREMENT_WORDS[key]
 

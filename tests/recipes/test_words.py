@@ -127,6 +127,13 @@ def test_every_measurement_has_words_and_a_concrete_name_resolves_to_its_family(
     assert words_for(concrete) is words_for(name)
 
 
+def test_a_measurement_judged_against_anothers_limit_has_that_ones_words():
+    from station.recipes.catalog import ALSO_REPORTED
+
+    for reported, judged_as in ALSO_REPORTED.items():
+        assert words_for(reported.replace("*", "x360")) is words_for(judged_as) is not None
+
+
 def test_no_stale_entries():
     """Every catalog entry is for something the station can emit (a renamed code leaves no dead words)."""
     families = {p + m for p, ms in FAMILIES.items() for m in ms}
