@@ -51,7 +51,7 @@ def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = No
 
     app.add_middleware(BodyLimit, default_bytes=cfg.max_body_bytes,
                        per_path={"/api/v1/batches": cfg.max_batch_body_bytes})
-    app.add_middleware(SecurityHeaders)
+    app.add_middleware(SecurityHeaders, hsts_max_age_s=cfg.hsts_max_age_s if cfg.https else None)
     return app
 
 

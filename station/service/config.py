@@ -3,7 +3,8 @@
 [station]   name, data_dir, db (local store), central (the line's PostgreSQL, store-and-forward), recipe,
             speed (simulated bays only: at most this fast; a bay's own world clock times its runs), shutdown_grace_s,
             allow_privileged_db (run even when the central login is a superuser or the tables' owner)
-[dashboard] url, token (or token_env / token_file), heartbeat_s
+[dashboard] url, token (or token_env / token_file), heartbeat_s, ca_bundle (the CAs an https url's certificate
+            must chain to; default: the system's)
 [queue]     file (CSV of serial numbers), generate (the demo's endless feeder), idle_s
 [[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects, fixture_seed,
             ideal_fixture} or gimbal + units;
@@ -95,6 +96,15 @@ class DashboardSection(_Strict):
     token_env: str | None = None
     token_file: Path | None = None
     heartbeat_s: float = Field(1.0, gt=0.05, le=60.0)
+    # a PEM file of the CA certificates the dashboard's certificate must chain to (the line's internal CA);
+    # only these are trusted then, not the system's
+    ca_bundle: Path | None = None
+
+    @model_validator(mode="after")
+    def _ca_needs_https(self):
+        if self.ca_bundle is not None and not self.url.startswith("https://"):
+            raise ValueError("ca_bundle is for an https:// url")
+        return self
 
     def resolve_token(self) -> str:
         if self.token:
@@ -151,6 +161,8 @@ def load_config(path: str | Path, overrides: dict | None = None) -> StationConfi
         cfg.queue.file = _rel(base, cfg.queue.file)
     if cfg.dashboard and cfg.dashboard.token_file:
         cfg.dashboard.token_file = _rel(base, cfg.dashboard.token_file)
+    if cfg.dashboard and cfg.dashboard.ca_bundle:
+        cfg.dashboard.ca_bundle = _rel(base, cfg.dashboard.ca_bundle)
     return cfg
 
 

@@ -80,7 +80,8 @@ class StationService:
         await asyncio.gather(*(self._characterise_sim(bay, bay.sim) for bay in self.bays.values()
                                if bay.sim is not None))
         if self.cfg.dashboard is not None:
-            self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name)
+            self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name,
+                                 ca_bundle=self.cfg.dashboard.ca_bundle)
         self._tasks = [asyncio.create_task(self._report_loop(), name="report"),
                        asyncio.create_task(self._feed_loop(), name="feed")]
         log.info("station %s: %d bays, recipe %s", self.name, len(self.bays), plan.recipe_name)

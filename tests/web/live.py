@@ -12,6 +12,7 @@ from argon2 import PasswordHasher
 from web.app import create_app
 from web.config import WebConfig
 from web.security import Passwords
+from web.serving import server_config
 
 # cheap argon2 parameters for tests only; the product uses the library's defaults
 FAST_PASSWORDS = Passwords(PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1))
@@ -39,7 +40,9 @@ def station_token(store, station: str, username: str | None = None) -> str:
 
 @contextmanager
 def serve(app):
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="on"))
+    # the transport settings `station web` uses (web/serving.py), on an ephemeral port of 127.0.0.1
+    cfg = app.state.cfg.model_copy(update={"host": "127.0.0.1", "port": 0})
+    server = uvicorn.Server(server_config(app, cfg, lifespan="on"))
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
     thread.start()
     deadline = time.monotonic() + 10
@@ -49,7 +52,7 @@ def serve(app):
         time.sleep(0.01)
     port = server.servers[0].sockets[0].getsockname()[1]
     try:
-        yield f"http://127.0.0.1:{port}"
+        yield f"{'https' if cfg.tls_cert else 'http'}://127.0.0.1:{port}"
     finally:
         server.should_exit = True
         thread.join(10)

@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 
-from tests.web.live import FAST_PASSWORDS, password_of
+from tests.web.live import FAST_PASSWORDS, live_dashboard, password_of
 from web.security import LoginThrottle, Passwords
 
 
@@ -72,3 +72,30 @@ def test_a_locked_name_is_never_evicted_and_a_full_table_fails_closed():
         t.attempt(name)
     assert t.attempt("newcomer")[0] is not None  # nothing may go: refuse rather than forget a lock
     assert t.attempt("victim")[0] is not None
+
+
+def _wrong(base: str, username: str, forwarded_for: str) -> int:
+    return httpx.post(f"{base}/api/v1/session", json={"username": username, "password": "wrong-guess-123"},
+                      headers={"X-Forwarded-For": forwarded_for}, timeout=10).status_code
+
+
+def test_a_client_cannot_pose_as_other_addresses(dashboard):
+    """No proxy is trusted by default: a made-up X-Forwarded-For does not give each guess a fresh address (uvicorn's
+    own default believed it from 127.0.0.1, and every guess here got through)."""
+    base, app = dashboard
+    app.state.sessions.throttle = LoginThrottle(max_failures=5, max_per_address=3)
+    codes = [_wrong(base, f"user{i}", f"10.9.0.{i}") for i in range(6)]
+    assert codes == [401] * 3 + [429] * 3, codes
+
+
+def test_behind_the_trusted_proxy_each_client_has_its_own_address_limit(web_store):
+    """Behind the TLS proxy every login comes from the proxy's address: unless the proxy is trusted, one
+    attacker's failures would lock every terminal out."""
+    with live_dashboard(web_store, trusted_proxies=["127.0.0.1"]) as (base, app):
+        app.state.sessions.throttle = LoginThrottle(max_failures=5, max_per_address=3)
+        assert [_wrong(base, f"user{i}", "10.0.0.5") for i in range(4)] == [401, 401, 401, 429]
+        r = httpx.post(f"{base}/api/v1/session", json={"username": "olga", "password": password_of("olga")},
+                       headers={"X-Forwarded-For": "10.0.0.6"}, timeout=10)
+        assert r.status_code == 200  # another terminal behind the same proxy is not locked out
+        # the proxy appends the peer it saw; what the client wrote before it is not believed
+        assert _wrong(base, "user9", "10.0.0.6, 10.0.0.5") == 429

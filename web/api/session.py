@@ -57,7 +57,7 @@ def login(body: Login, request: Request, response: Response) -> Me:
         raise HTTPException(401, "wrong username or password")
     throttle.succeeded(body.username, address, ticket)
     token, s = st.sessions.create(user["username"], user["role"])
-    secure = st.cfg.secure_cookies
+    secure = st.cfg.https  # behind TLS the cookies never go out over plain HTTP
     max_age = max(1, math.ceil(st.sessions.ttl_s))  # 0 would tell the browser to drop the cookie at once
     response.set_cookie(SESSION_COOKIE, token, max_age=max_age, httponly=True, samesite="strict", secure=secure,
                         path="/")
