@@ -4,13 +4,18 @@
 #   export NTARS_PG_SUPERUSER_PASSWORD=... NTARS_OWNER_DB_PASSWORD=... NTARS_DASHBOARD_DB_PASSWORD=... \
 #          NTARS_STATION_A_DB_PASSWORD=... NTARS_STATION_B_DB_PASSWORD=... NTARS_ADMIN_PASSWORD=...  # or in .env
 #   docker compose up -d --build
-#   open http://localhost:8080 and log in as admin
+#   open https://localhost and log in as admin (trust the line's CA first: docs/operations.md, "Transport")
 #
 # Database roles (docs/operations.md, "Security model"): the image's superuser only makes the roles
 # (deploy/db-roles.sh, at the database's first start); ntars_owner owns the tables and runs the migrations
 # (`migrate`); the dashboard (ntars_dashboard) and each station (ntars_station_a, ntars_station_b) log in as
 # roles that own nothing and may only INSERT and SELECT records. Each password reaches its program as PGPASSWORD
 # (libpq reads it), never inside a URL or a config file.
+#
+# Transport: only the TLS proxy (`proxy`, Caddy, deploy/Caddyfile) is published, on 443. The dashboard speaks
+# plain HTTP on the inside network `front` only to the proxy (which it trusts for X-Forwarded-For, by its fixed
+# address) and sets Secure cookies and HSTS; the stations reach it through the proxy as https://proxy and verify
+# its certificate against the line's CA, which `tls-export` copies out of the proxy (the certificate only).
 
 x-station-image: &station-image
   build:
@@ -20,6 +25,7 @@ x-station-image: &station-image
   init: true  # a real PID 1: signals are forwarded, the analysis worker's zombies reaped
 
 x-stations: &stations "station-a station-b"
+x-proxy-address: &proxy-address 172.31.250.2  # on `front` below; change both if the subnet is taken
 
 services:
   postgres:
@@ -62,13 +68,14 @@ services:
   dashboard:
     <<: *station-image
     restart: unless-stopped
-    # its role may not change the schema: `migrate` has brought it up to date
+    # its role may not change the schema: `migrate` has brought it up to date. Reached over HTTPS through the
+    # proxy only (nothing published): Secure cookies and HSTS, the proxy's X-Forwarded-For believed
     command: ["web", "--db", "postgresql://ntars_dashboard@postgres:5432/records", "--host", "0.0.0.0",
-              "--port", "8080", "--recordings", "/data/station-a", "--recordings", "/data/station-b"]
+              "--port", "8080", "--recordings", "/data/station-a", "--recordings", "/data/station-b",
+              "--https", "--trusted-proxy", *proxy-address]
     environment:
       PGPASSWORD: ${NTARS_DASHBOARD_DB_PASSWORD:?set NTARS_DASHBOARD_DB_PASSWORD (see docs/operations.md)}
-    ports:
-      - "8080:8080"
+    networks: [default, front]
     volumes:
       - line-data:/data:ro  # the stations' runs/ directories: MCAP downloads
     depends_on:
@@ -82,6 +89,49 @@ services:
       timeout: 5s
       retries: 24
       start_period: 10s
+
+  proxy:
+    image: caddy:2
+    restart: unless-stopped
+    # TLS for the dashboard (deploy/Caddyfile): Caddy's internal CA by default, or the operator's own
+    # certificate from deploy/tls/ (NTARS_TLS="/etc/caddy/certs/server.crt /etc/caddy/certs/server.key")
+    environment:
+      NTARS_DASHBOARD_HOST: ${NTARS_DASHBOARD_HOST:-localhost}
+      NTARS_TLS: ${NTARS_TLS:-internal}
+    ports:
+      - "443:443"
+    volumes:
+      - ./deploy/Caddyfile:/etc/caddy/Caddyfile:ro
+      - ./deploy/tls:/etc/caddy/certs:ro
+      - caddy-data:/data  # the internal CA's keys and the certificates: this service's only
+    networks:
+      front:  # only here, so its requests to the dashboard come from the address the dashboard trusts
+        ipv4_address: *proxy-address
+    depends_on:
+      dashboard:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:2019/config/"]
+      interval: 5s
+      timeout: 5s
+      retries: 24
+
+  tls-export:
+    image: caddy:2
+    # one-shot: the CA certificate the stations trust (never a key) into the volume they mount read-only
+    entrypoint: ["/bin/sh", "/opt/ntars/tls-export.sh"]
+    restart: "no"
+    environment:
+      NTARS_TLS: ${NTARS_TLS:-internal}
+    volumes:
+      - ./deploy/tls-export.sh:/opt/ntars/tls-export.sh:ro
+      - ./deploy/tls:/etc/caddy/certs:ro
+      - caddy-data:/data:ro
+      - tls-ca:/ca
+    network_mode: none
+    depends_on:
+      proxy:
+        condition: service_healthy
 
   init:
     <<: *station-image
@@ -113,12 +163,16 @@ services:
     volumes:
       - ./deploy/station-a.toml:/etc/ntars/station-a.toml:ro
       - tokens:/var/lib/ntars/tokens:ro
+      - tls-ca:/etc/ntars/tls:ro
       - line-data:/data
+    networks: [default, front]  # the database; the proxy
     depends_on:
       postgres:
         condition: service_healthy
-      dashboard:
+      proxy:
         condition: service_healthy
+      tls-export:
+        condition: service_completed_successfully
       init:
         condition: service_completed_successfully
 
@@ -132,12 +186,16 @@ services:
     volumes:
       - ./deploy/station-b.toml:/etc/ntars/station-b.toml:ro
       - tokens:/var/lib/ntars/tokens:ro
+      - tls-ca:/etc/ntars/tls:ro
       - line-data:/data
+    networks: [default, front]  # the database; the proxy
     depends_on:
       postgres:
         condition: service_healthy
-      dashboard:
+      proxy:
         condition: service_healthy
+      tls-export:
+        condition: service_completed_successfully
       init:
         condition: service_completed_successfully
 
@@ -145,3 +203,12 @@ volumes:
   pgdata:      # the central records
   line-data:   # /data/<station>: each station's local SQLite, runs/ (MCAP) and in-flight journal
   tokens:      # the stations' API tokens, written by init
+  caddy-data:  # the proxy's internal CA and certificates
+  tls-ca:      # the CA certificate stations verify the dashboard with, written by tls-export
+
+networks:
+  default:
+  front:  # the proxy, the dashboard, the stations' way to the proxy
+    ipam:
+      config:
+        - subnet: 172.31.250.0/24

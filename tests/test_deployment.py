@@ -7,8 +7,11 @@ the operations docs name every configuration field with its real default."""
 from __future__ import annotations
 
 import fnmatch
+import os
 import re
 import shlex
+import shutil
+import subprocess
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -34,7 +37,8 @@ DOCKERFILE = ROOT / "Dockerfile"
 DOCS = ROOT / "docs" / "operations.md"
 SYSTEMD = ROOT / "deploy" / "systemd"
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
-SERVICES = {"postgres", "migrate", "dashboard", "init", "station-a", "station-b"}
+SERVICES = {"postgres", "migrate", "dashboard", "proxy", "tls-export", "init", "station-a", "station-b"}
+CADDYFILE = ROOT / "deploy" / "Caddyfile"
 POSTGRES_PORT = 5432  # the postgres image listens there unless its command says otherwise
 # what a variable the compose file requires stands for in these checks
 # (each its own value, so a test can tell which password reaches which program)
@@ -189,6 +193,20 @@ def parse(parser, args: list[str], where: str):
         raise AssertionError(f"{where}: `station {' '.join(args)}` does not parse (exit {exc.code})") from None
 
 
+def caddy_default(name: str, env: dict[str, str]) -> str:
+    """A `{$NAME:default}` of deploy/Caddyfile as the proxy's environment sets it."""
+    m = re.search(r"\{\$" + name + r"(?::([^}]*))?\}", CADDYFILE.read_text())
+    assert m is not None, f"deploy/Caddyfile has no {{${name}}}"
+    return env.get(name, m.group(1) or "")
+
+
+def caddy_listens(env: dict[str, str]) -> dict[int, str]:
+    admin = caddy_default("NTARS_CADDY_ADMIN", env)
+    host, _, port = admin.rpartition(":")
+    return {int(caddy_default("NTARS_HTTPS_PORT", env)): "0.0.0.0",
+            int(port): "127.0.0.1" if host in ("localhost", "127.0.0.1") else host}
+
+
 # ---- the compose model -----------------------------------------------------------------------------------
 
 @dataclass
@@ -217,6 +235,10 @@ class Service:
         if isinstance(e, list):
             e = dict(x.split("=", 1) for x in e)
         return {k: str(v) for k, v in e.items()}
+
+    def networks(self) -> list[str]:
+        n = self.spec.get("networks") or ["default"]
+        return list(n) if isinstance(n, (list, dict)) else [n]
 
     def mount_for(self, path: str) -> Mount | None:
         best = None
@@ -260,6 +282,8 @@ def line(parser) -> dict[str, Service]:
                 svc.mounts.append(Mount(src, target, "ro" in (mode[0].split(",") if mode else [])))
         if str(spec.get("image", "")).startswith("postgres:") and "command" not in spec:
             svc.listens[POSTGRES_PORT] = "0.0.0.0"
+        if str(spec.get("image", "")).startswith("caddy:") and "entrypoint" not in spec:
+            svc.listens.update(caddy_listens(svc.env))
         if station_image(spec) and "entrypoint" not in spec:
             cmd = spec.get("command")
             assert isinstance(cmd, list), f"{name}: give the command as a list, so it reaches argparse unchanged"
@@ -307,6 +331,7 @@ def test_images_and_build_contexts_exist(line):
             dockerfile = "Dockerfile" if isinstance(build, str) else build.get("dockerfile", "Dockerfile")
             assert (ctx / dockerfile).is_file(), f"{svc.name}: {dockerfile} is missing"
     assert sum(1 for s in line.values() if station_image(s.spec)) == 5  # migrate, dashboard, init, two stations
+    assert {s.name for s in line.values() if s.spec.get("image") == "caddy:2"} == {"proxy", "tls-export"}
 
 
 def test_mounts_exist_and_named_volumes_are_declared(line):
@@ -344,7 +369,9 @@ def test_published_ports_match_what_the_service_listens_on(line):
             container = int(str(p).split(":")[-1].split("/")[0])
             assert container in svc.listens, f"{svc.name} publishes {p} but listens on {sorted(svc.listens)}"
             assert svc.listens[container] == "0.0.0.0", f"{svc.name} publishes {p} but listens on loopback only"
-    assert "8080:8080" in [str(p) for p in line["dashboard"].spec["ports"]]
+    # only the TLS proxy is reachable from outside: the dashboard's plain HTTP stays on the inside networks
+    published = {svc.name: [str(p) for p in svc.spec.get("ports", [])] for svc in line.values()}
+    assert {k: v for k, v in published.items() if v} == {"proxy": ["443:443"]}
 
 
 def test_healthchecks_probe_the_listening_port(line):
@@ -402,6 +429,18 @@ def test_the_dashboard(line):
     dash = line["dashboard"]
     assert dash.args is not None and dash.args.command == "web"
     assert dash.listens == {8080: "0.0.0.0"}
+    # behind the TLS proxy: Secure cookies and HSTS; X-Forwarded-For believed from the proxy's address only, and
+    # the proxy is on that one network, so its requests come from that address
+    assert dash.args.https and not dash.args.tls_cert
+    proxy = line["proxy"]
+    nets = proxy.spec["networks"]
+    assert isinstance(nets, dict) and len(nets) == 1, "the proxy is on exactly one network"
+    (net, how), = nets.items()
+    assert dash.args.trusted_proxy == [how["ipv4_address"]] and net in dash.networks()
+    import ipaddress
+
+    subnet = load_compose()["networks"][net]["ipam"]["config"][0]["subnet"]
+    assert ipaddress.ip_address(how["ipv4_address"]) in ipaddress.ip_network(subnet)
     check_postgres_url(dash.args.db, line, dash, "dashboard --db", ROLE_PREFIX + "dashboard")
     for root in dash.args.recordings:
         m = dash.mount_for(root)
@@ -418,8 +457,19 @@ def test_station_configs_load_and_point_at_the_line(line, stations):
         check_postgres_url(cfg.station.central, line, svc, f"{where} central", role_of(cfg.station.name))
         assert not cfg.station.allow_privileged_db, f"{where}: a line never allows a privileged database login"
         assert cfg.station.db is None or not cfg.station.db.startswith("postgres"), f"{where}: db is its own SQLite"
-        # the dashboard: a service listening on that port on all interfaces, waited for
+        # the dashboard: through the TLS proxy (listening on that port on all interfaces, waited for), its
+        # certificate checked against the CA that tls-export writes into a volume the station mounts
         u = urlsplit(cfg.dashboard.url)
+        assert u.scheme == "https" and u.hostname == "proxy", f"{where}: {cfg.dashboard.url} is not the TLS proxy"
+        ca = str(cfg.dashboard.ca_bundle)
+        m = svc.mount_for(ca)
+        assert m is not None and not m.bind and m.read_only, f"{where}: ca_bundle {ca} is not on a read-only volume"
+        export = line["tls-export"]
+        em = next((x for x in export.mounts if x.source == m.source and not x.read_only), None)
+        assert em is not None and PurePosixPath(ca).relative_to(m.target) == PurePosixPath("ca.crt"), \
+            f"tls-export does not write {ca}"
+        assert svc.spec["depends_on"]["tls-export"]["condition"] == "service_completed_successfully"
+        assert set(svc.networks()) & set(line["proxy"].networks()), f"{svc.name} shares no network with the proxy"
         assert u.hostname in line, f"{where}: dashboard url {cfg.dashboard.url} names no service"
         target = line[u.hostname]
         port = u.port or (443 if u.scheme == "https" else 80)
@@ -521,6 +571,44 @@ def test_database_roles_are_made_migrated_and_used(line, stations, parser):
             assert COMPOSE_ENV["NTARS_PG_SUPERUSER_PASSWORD"] not in svc.env.values(), svc.name
 
 
+def test_the_tls_proxy(line):
+    proxy, export = line["proxy"], line["tls-export"]
+    assert proxy.project_path("/etc/caddy/Caddyfile") == CADDYFILE  # where caddy:2 reads it
+    # it forwards to the dashboard's port, and serves the name the stations use
+    upstream = caddy_default("NTARS_DASHBOARD_UPSTREAM", proxy.env)
+    host, _, port = upstream.partition(":")
+    assert host == "dashboard" and int(port) in line["dashboard"].listens
+    assert re.search(r"^\{\$NTARS_DASHBOARD_HOST:localhost\}, proxy \{", CADDYFILE.read_text(), re.M)
+    assert proxy.spec["depends_on"]["dashboard"]["condition"] == "service_healthy"
+    # the internal CA's keys are in the proxy's volume only; tls-export reads it and writes the certificate
+    data = next(m for m in proxy.mounts if m.target == "/data")
+    assert [s.name for s in line.values() if any(m.source == data.source for m in s.mounts)] == \
+        ["proxy", "tls-export"]
+    assert next(m for m in export.mounts if m.source == data.source).read_only
+    script = export.project_path(next(a for a in export.spec["entrypoint"] if a.endswith(".sh")))
+    assert script is not None and script.is_file()
+    text = script.read_text()
+    assert f"{data.target}/caddy/pki/authorities/local/root.crt" in text and "/etc/caddy/certs/ca.crt" in text
+    assert proxy.project_path("/etc/caddy/certs/ca.crt") == ROOT / "deploy" / "tls" / "ca.crt"
+    assert export.env["NTARS_TLS"] == proxy.env["NTARS_TLS"] == "internal"
+    assert export.spec["depends_on"]["proxy"]["condition"] == "service_healthy"
+
+
+@pytest.mark.skipif(shutil.which("caddy") is None, reason="no caddy binary (apt-get install caddy)")
+def test_caddy_accepts_the_caddyfile(line, tmp_path):
+    env = {**os.environ, **line["proxy"].env, "XDG_DATA_HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path)}
+    r = subprocess.run(["caddy", "validate", "--config", str(CADDYFILE), "--adapter", "caddyfile"], env=env,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "Valid configuration" in r.stdout + r.stderr, r.stdout + r.stderr
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="no docker-compose (apt-get install docker-compose)")
+def test_docker_compose_accepts_the_file():
+    r = subprocess.run(["docker-compose", "-f", str(COMPOSE), "config", "-q"], env={**os.environ, **COMPOSE_ENV},
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+
+
 # ---- Dockerfile ------------------------------------------------------------------------------------------
 
 def test_dockerfile():
@@ -585,7 +673,8 @@ def test_systemd_units(parser):
             assert duration_s(keys["TimeoutStopSec"] + ("s" if keys["TimeoutStopSec"].isdigit() else "")) > max(
                 cfg.station.shutdown_grace_s, StationSection.model_fields["shutdown_grace_s"].default)
         else:
-            assert ns.command == "web" and ns.host == "0.0.0.0"
+            # behind the TLS proxy on the same host: loopback only, Secure cookies and HSTS, the proxy trusted
+            assert ns.command == "web" and ns.host == "127.0.0.1" and ns.https and ns.trusted_proxy == ["127.0.0.1"]
 
 
 # ---- docs/operations.md ----------------------------------------------------------------------------------
