@@ -73,7 +73,8 @@ def add_records_parser(subparsers) -> argparse.ArgumentParser:
     g = sub.add_parser("grant", help="PostgreSQL, as the owner: give the dashboard's and stations' login roles "
                                      "their privileges (INSERT and SELECT on records, nothing more); after migrate")
     g.add_argument("--dashboard", action="append", default=[], metavar="ROLE", help="the dashboard's login role")
-    g.add_argument("--station", action="append", default=[], metavar="ROLE", help="a station's login role")
+    g.add_argument("--station", action="append", default=[], metavar="ROLE=STATION",
+                   help="a station's login role and the station it is (it may write that station's runs only)")
     return p
 
 
@@ -197,15 +198,16 @@ def _verify(store: RecordStore, args) -> int:
 
 
 def _grant(store: RecordStore, args) -> int:
-    from db.roles import grant
+    from db.roles import grant, station_binding
 
     if not (args.dashboard or args.station):
         raise CliError("grant: name at least one --dashboard or --station role")
     if store.dialect != "postgresql":
         raise CliError("grant: database roles are PostgreSQL's (this store is SQLite)")
     try:
+        stations = dict(station_binding(s) for s in args.station)
         with store.engine.begin() as conn:
-            grant(conn, dashboard=args.dashboard, station=args.station)
+            grant(conn, dashboard=args.dashboard, station=stations)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     except Exception as exc:
@@ -214,8 +216,8 @@ def _grant(store: RecordStore, args) -> int:
             from exc
     for role in args.dashboard:
         print(f"granted dashboard privileges to {role}")
-    for role in args.station:
-        print(f"granted station privileges to {role}")
+    for role, name in stations.items():
+        print(f"granted station privileges to {role}, bound to the station {name}")
     return 0
 
 

@@ -6,13 +6,17 @@ tables INSERT and SELECT, never UPDATE, DELETE, TRUNCATE or ALTER (only an owner
 its triggers, only a superuser may SET session_replication_role). So the append-only triggers hold against
 anyone who has a program's password, not only against people who don't try. `grant` runs as the owner after
 every migration (`station records grant`); creating the roles (CREATE ROLE needs CREATEROLE) is deploy's job.
+
+Each station's role is bound to its station's name (`station_logins`, migration 0006): the database refuses a
+run, or a measurement, parameter or disposition of a run, that names another station when a bound role writes
+it. So a station's password writes only that station's records.
 """
 
 from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import sqlalchemy as sa
 
@@ -27,9 +31,11 @@ DASHBOARD: dict[str, str] = {
     "batches": "SELECT, INSERT",
     "batch_items": "SELECT, INSERT, UPDATE",  # the queue's states
     "alembic_version": "SELECT",  # opening the store checks the schema is current
+    "station_logins": "SELECT",  # the binding trigger reads it on every run the dashboard writes
 }
 # A station forwards its runs and fixture records; it never sees users, tokens (their hashes) or the queue.
-STATION: dict[str, str] = {**{t: "SELECT, INSERT" for t in RECORD_TABLES}, "alembic_version": "SELECT"}
+STATION: dict[str, str] = {**{t: "SELECT, INSERT" for t in RECORD_TABLES}, "alembic_version": "SELECT",
+                           "station_logins": "SELECT"}  # the binding trigger runs as the inserting role
 KINDS = {"dashboard": DASHBOARD, "station": STATION}
 log = logging.getLogger(__name__)
 _ROLE_NAME = re.compile(r"^[a-z_][a-z0-9_]{0,62}$")
@@ -55,16 +61,39 @@ def grant_statements(role: str, kind: str) -> list[str]:
     return out
 
 
-def grant(conn: sa.Connection, dashboard: Sequence[str] = (), station: Sequence[str] = ()) -> None:
-    """As the owner: give each role its kind's privileges (idempotent; run after every migration). PUBLIC
-    loses CREATE on the schema so no client can plant a table of its own there."""
+STATION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")  # station.service.config's NAME
+
+
+def station_binding(text: str) -> tuple[str, str]:
+    """`ROLE=STATION` (the CLI's --station) -> (role, station)."""
+    role, sep, station = text.partition("=")
+    if not sep or not STATION_NAME.match(station):
+        raise ValueError(f"--station {text!r}: give ROLE=STATION, the login role and the station it is")
+    _ident(role)
+    return role, station
+
+
+def grant(conn: sa.Connection, dashboard: Sequence[str] = (), station: Mapping[str, str] | None = None) -> None:
+    """As the owner: give each role its kind's privileges and bind each station role (role -> station name)
+    to its station (idempotent; run after every migration). PUBLIC loses CREATE on the schema so no client can
+    plant a table of its own there."""
     if conn.dialect.name != "postgresql":
         raise ValueError("database roles are PostgreSQL's; a SQLite store is one station's own file")
+    station = dict(station or {})
     conn.exec_driver_sql("REVOKE CREATE ON SCHEMA public FROM PUBLIC")
     for kind, roles in (("dashboard", dashboard), ("station", station)):
         for role in roles:
             for stmt in grant_statements(role, kind):
                 conn.exec_driver_sql(stmt)
+    for role, name in station.items():
+        if not STATION_NAME.match(name):
+            raise ValueError(f"bad station name {name!r} for the role {role!r}")
+        conn.execute(sa.text("INSERT INTO station_logins (role_name, station) VALUES (:r, :s) "
+                             "ON CONFLICT (role_name) DO UPDATE SET station = EXCLUDED.station"),
+                     {"r": role, "s": name})
+    # a role granted as the dashboard is bound to no station (it writes for all of them)
+    if dashboard:
+        conn.execute(sa.text("DELETE FROM station_logins WHERE role_name = ANY(:d)"), {"d": list(dashboard)})
 
 
 def privilege_problem(conn: sa.Connection) -> str | None:

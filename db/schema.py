@@ -206,6 +206,15 @@ users = sa.Table(
     sa.CheckConstraint("(role = 'station') = (station IS NOT NULL)", name="ck_users_station_binding"),
 )
 
+# Which PostgreSQL login role is which station (0006, filled by `station records grant`): a trigger lets a bound
+# role write only its own station's runs (and their measurements, parameters, dispositions). Empty on SQLite.
+station_logins = sa.Table(
+    "station_logins",
+    metadata,
+    sa.Column("role_name", sa.String(63), primary_key=True),
+    sa.Column("station", sa.String(64), nullable=False),
+)
+
 api_tokens = sa.Table(
     "api_tokens",
     metadata,

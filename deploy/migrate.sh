@@ -10,5 +10,6 @@ set -eu
 station records --db "$NTARS_DB" migrate
 station records --db "$NTARS_DB" grant --dashboard "${NTARS_ROLE_PREFIX}dashboard"
 for name in $NTARS_STATIONS; do
-    station records --db "$NTARS_DB" grant --station "${NTARS_ROLE_PREFIX}$(printf '%s' "$name" | tr -- '-.' '__')"
+    # the role may write this station's runs only (the database checks runs.station against the login)
+    station records --db "$NTARS_DB" grant --station "${NTARS_ROLE_PREFIX}$(printf '%s' "$name" | tr -- '-.' '__')=$name"
 done

@@ -75,7 +75,7 @@ def login_roles(db_url: str, stations: tuple[str, ...] = ()):
     engine = make_engine(db_url)
     try:
         with engine.begin() as conn:  # as the superuser, who may grant on the tables it owns
-            grant(conn, dashboard=[names["dashboard"]], station=[names[s] for s in stations])
+            grant(conn, dashboard=[names["dashboard"]], station={names[s]: s for s in stations})
         base = make_url(db_url)
         yield {k: base.set(username=r, password=None).render_as_string(hide_password=False) for k, r in names.items()}
     finally:

@@ -195,3 +195,45 @@ def test_a_program_role_cannot_migrate_and_says_who_can(line_db):
         as_dashboard = make_url(url).set(username=make_url(line_db["dashboard"]).username, password=None)
         with pytest.raises(SchemaError, match="station records migrate"):
             RecordStore(as_dashboard.render_as_string(hide_password=False))
+
+
+def _serial() -> str:
+    return f"NTS{uuid.uuid4().hex[:7].upper()}"
+
+
+# a copy of an existing run under a new id, attempt and chain position, naming `{station}`: the raw INSERT a
+# station's password allows, bypassing the code
+_COPY_RUN = ("INSERT INTO runs (run_id, seq, prev_hash, row_hash, serial, product, attempt, station, bay, slot, "
+             "operator, recipe_name, recipe_version, recipe_sha256, software_version, fixture_id, started_at, "
+             "ended_at, outcome, stored_at) SELECT gen_random_uuid(), seq + 1000000, prev_hash, "
+             "md5(random()::text) || md5(random()::text), serial, product, attempt + 1000, '{station}', bay, slot, "
+             "operator, recipe_name, recipe_version, recipe_sha256, software_version, fixture_id, started_at, "
+             "ended_at, outcome, stored_at FROM runs WHERE run_id = '{run}'")
+
+
+def test_a_station_login_writes_only_its_own_stations_runs(line_db):
+    """Issue 13: a station's database password could insert runs naming another station. Now the database ties
+    the login to its station (migration 0006, bound by `station records grant` in deploy/migrate.sh)."""
+    a, b = RecordStore(line_db["st-a"]), RecordStore(line_db["st-b"])
+    try:
+        mine = a.write_run(make_record(_serial(), station="st-a"))
+        theirs = b.write_run(make_record(_serial(), station="st-b"))
+        with pytest.raises(sa.exc.ProgrammingError, match="is station st-a: it may not write runs of station st-b"):
+            a.write_run(make_record(_serial(), station="st-b"))
+        assert a.verify().ok  # the refused run left nothing behind
+    finally:
+        a.close()
+        b.close()
+    meas = ("INSERT INTO measurements (run_id, idx, name, value, unit, outcome) "
+            "VALUES ('{run}', 999, 'x', 1, 'deg', 'PASS')")
+    shadow = ("CREATE TEMP TABLE station_logins (role_name text, station text); "
+              "CREATE TEMP TABLE runs (run_id uuid, station text); SET search_path = pg_temp, public; ")
+    attacks = [_COPY_RUN.format(station="st-b", run=mine.run_id),  # a run naming another station
+               meas.format(run=theirs.run_id),  # values for another station's run
+               shadow + _COPY_RUN.format(station="st-b", run=mine.run_id).replace(" runs ", " public.runs "),
+               shadow + meas.format(run=theirs.run_id).replace("INTO measurements", "INTO public.measurements")]
+    assert _refused(line_db["st-a"], attacks) == []
+    # the controls: its own station's rows go through the same raw INSERTs; the dashboard writes for any station
+    assert len(_refused(line_db["st-a"], [_COPY_RUN.format(station="st-a", run=mine.run_id),
+                                           meas.format(run=mine.run_id)])) == 2
+    assert len(_refused(line_db["dashboard"], [_COPY_RUN.format(station="st-b", run=mine.run_id)])) == 1
