@@ -34,6 +34,15 @@ def test_an_audit_search_for_the_last_unicode_character_answers(dashboard):
         assert r.status_code == 200 and r.json()["events"] == [], (action, r.status_code, r.text[:200])
 
 
+def test_an_audit_page_past_the_largest_seq_is_refused_not_a_500(dashboard):
+    """Found by schemathesis: before_seq beyond a BIGINT reached SQLite, which cannot bind it (500)."""
+    base, _ = dashboard
+    quinn = login(base, "quinn")
+    assert quinn.get("/api/v1/audit", params={"before_seq": 2**63 - 1}).status_code == 200
+    r = quinn.get("/api/v1/audit", params={"before_seq": 180493930241544126464})
+    assert r.status_code == 422, (r.status_code, r.text[:200])
+
+
 def test_the_json_export_carries_audit_events_only_for_auditors(dashboard):
     base, app = dashboard
     store = app.state.store

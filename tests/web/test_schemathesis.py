@@ -1,8 +1,10 @@
-"""Schemathesis against the live dashboard's /openapi.json, as an admin with a bearer token: no operation may
-answer with a server error, whatever valid or invalid input it gets, and answers must match the documented
-content types and schemas. Operations other engineers add are picked up from the spec.
+"""Schemathesis against the live dashboard's /openapi.json with every role's credentials (admin, technician,
+operator, quality, a station's token, and nobody's): no operation may answer with a server error, whatever valid
+or invalid input it gets, and answers must match the documented content types and schemas. Operations other
+engineers add are picked up from the spec.
 
-Bounded to stay under a minute or so: a few examples per operation and a per-example deadline."""
+Bounded to a few minutes: the admin, who reaches every operation's body, gets about 700 requests in all; each
+other role about 200 (it is refused early by most operations, so fewer examples find what there is)."""
 
 from __future__ import annotations
 
@@ -27,8 +29,8 @@ def live_api(tmp_path_factory):
     store = RecordStore(f"sqlite:///{root / 'records.sqlite'}")
     try:
         with live_dashboard(store, recordings_roots=[root]) as (base, app):
-            token = store.create_api_token("ada", "schemathesis", actor="test")
-            yield base, token, app
+            tokens = {role: store.create_api_token(user, "schemathesis", actor="test") for role, user in ROLES.items()}
+            yield base, tokens, app
     finally:
         store.close()
 
@@ -46,9 +48,14 @@ def _spec() -> dict:
 
 
 SPEC = _spec()
-# about 700 requests in all, however many operations the app grows to: 8 to 25 examples per operation
+# about 700 requests in all for the admin, however many operations the app grows to: 8 to 25 examples per
+# operation; about 200 for each other role: 3 to 8
 _OPERATIONS = sum(len(ops) for ops in SPEC["paths"].values())
 MAX_EXAMPLES = max(8, min(25, 700 // max(1, _OPERATIONS)))
+OTHER_EXAMPLES = max(3, min(8, 200 // max(1, _OPERATIONS)))
+# the seeded users of tests/web/live.py, one per role; svc.st1 is the station account bound to st1
+ROLES = {"admin": "ada", "technician": "tess", "operator": "olga", "quality": "quinn", "station": "svc.st1"}
+OTHER_ROLES = [*(r for r in ROLES if r != "admin"), "anonymous"]
 
 
 def _never_ends(ctx) -> bool:
@@ -80,22 +87,36 @@ def schema_conformance(ctx, response, case):
     return response_schema_conformance(ctx, response, case)
 
 
-@schema.parametrize()
-@settings(max_examples=MAX_EXAMPLES, deadline=3000, suppress_health_check=[
-    HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture])
-def test_api_conforms_and_never_fails(case, live_api):
-    base, token, _ = live_api
+def _call(case, live_api, role: str) -> None:
+    base, tokens, _ = live_api
     case.call_and_validate(
         base_url=base,
-        headers={"Authorization": f"Bearer {token}"},
+        headers={"Authorization": f"Bearer {tokens[role]}"} if role in tokens else {},
         checks=[not_a_server_error, content_type_conformance, schema_conformance],
         timeout=10,
     )
 
 
+_HEALTH = [HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture]
+
+
+@schema.parametrize()
+@settings(max_examples=MAX_EXAMPLES, deadline=3000, suppress_health_check=_HEALTH)
+def test_api_conforms_and_never_fails(case, live_api):
+    _call(case, live_api, "admin")
+
+
+@pytest.mark.parametrize("role", OTHER_ROLES)
+@schema.parametrize()
+@settings(max_examples=OTHER_EXAMPLES, deadline=3000, suppress_health_check=_HEALTH)
+def test_api_never_fails_for_any_role(case, live_api, role):
+    _call(case, live_api, role)
+
+
 def test_the_spec_is_the_live_one(live_api):
     """The fuzzing test above is only as good as the spec: if it listed nothing, nothing would be tested."""
-    base, token, _ = live_api
+    base, tokens, _ = live_api
+    token = tokens["admin"]
     assert httpx.get(f"{base}/openapi.json").status_code == 401  # not without a login
     assert httpx.get(f"{base}/openapi.json", headers={"Authorization": f"Bearer {token}"}).json() == SPEC
     paths = SPEC["paths"]

@@ -12,6 +12,8 @@ from web.security import Principal, require
 
 Auditor = Annotated[Principal, require("audit.read")]
 router = APIRouter(prefix="/api/v1", tags=["records"])
+# seqs are BIGINTs: a larger before_seq names no row, and SQLite cannot even bind it (it was a 500)
+MAX_SEQ = 2**63 - 1
 
 
 @router.get("/audit", summary="The audit trail, newest first")
@@ -21,7 +23,8 @@ def audit(request: Request, p: Auditor,
           actor: Name64 = None, action: Annotated[str | None, Query(min_length=1, max_length=64,
                                                                     description="actions beginning with this")] = None,
           since: Since = None, until: Until = None,
-          before_seq: Annotated[int | None, Query(ge=1, description="older than this seq (next page)")] = None,
+          before_seq: Annotated[int | None, Query(ge=1, le=MAX_SEQ,
+                                                  description="older than this seq (next page)")] = None,
           limit: Annotated[int, Query(ge=1, le=500)] = 100) -> dict[str, Any]:
     run_filter(since=since, until=until)  # validates the window
     with request.app.state.store.engine.connect() as conn:
