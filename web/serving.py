@@ -8,13 +8,16 @@ proxy's address, one attacker's failures locking everyone out."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 import uvicorn
 
 from web.config import WebConfig
 
 
-def server_config(app, cfg: WebConfig, **extra) -> uvicorn.Config:
-    tls = {"ssl_certfile": str(cfg.tls_cert), "ssl_keyfile": str(cfg.tls_key)} if cfg.tls_cert else {}
-    return uvicorn.Config(app, host=cfg.host, port=cfg.port, log_level="warning",
+def server_config(app, cfg: WebConfig, lifespan: Literal["auto", "on", "off"] = "auto") -> uvicorn.Config:
+    return uvicorn.Config(app, host=cfg.host, port=cfg.port, log_level="warning", lifespan=lifespan,
                           proxy_headers=bool(cfg.trusted_proxies),
-                          forwarded_allow_ips=",".join(cfg.trusted_proxies) or None, **tls, **extra)
+                          forwarded_allow_ips=",".join(cfg.trusted_proxies) or None,
+                          ssl_certfile=str(cfg.tls_cert) if cfg.tls_cert else None,
+                          ssl_keyfile=str(cfg.tls_key) if cfg.tls_key else None)
