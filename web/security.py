@@ -152,14 +152,6 @@ class LoginThrottle:
                      if (w := self._wait(self._recent(k, now), self._limit(k), now)) is not None]
         return max(waits) if waits else None
 
-    def failed(self, username: str, address: str | None = None) -> None:
-        """Count a failure outside `attempt` (kept for callers that check first)."""
-        now = self.clock()
-        with self._lock:
-            for k in self._keys(username, address):
-                if k in self._failures or self._make_room(now, 1):
-                    self._failures.setdefault(k, deque()).append(now)
-
     def succeeded(self, username: str, address: str | None = None, ticket: float | None = None) -> None:
         """The password was right: the username's failures are cleared, and the address loses the attempt."""
         with self._lock:
