@@ -92,7 +92,9 @@ async def run_demo(args, ready=None) -> int:
     store = RecordStore(db_url, policy=Policy(max_attempts={plan.recipe_name: plan.max_attempts}))
     app = create_app(WebConfig(db_url=db_url, host=args.host, port=args.port, recordings_roots=[data]), store)
     creds = demo_users(store, app.state.passwords)
-    server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning"))
+    from web.serving import server_config
+
+    server = uvicorn.Server(server_config(app, app.state.cfg))  # as `station web`: no proxy's headers believed
     web_task = asyncio.create_task(server.serve(), name="dashboard")
     while not server.started:
         if web_task.done():
