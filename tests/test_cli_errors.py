@@ -82,6 +82,8 @@ def cases(tmp: Path, refused: int, busy: int) -> list[tuple[list[str], str]]:
         ([STATION, "demo", "--port", "-5"], "port"),
         ([STATION, "demo", "--speed", "0.5"], "--speed must be >= 1"),
         ([STATION, "web", "--db", "garbage://x"], "cannot open the records store"),
+        ([STATION, "web", "--db", f"sqlite:///{tmp}/web.sqlite", "--tls-cert", f"{tmp}/c.pem"],
+         "tls_cert and tls_key go together"),
         ([STATION, "users", "list", "--db", "garbage://x"], "garbage"),
         ([STATION, "no-such-command"], "invalid choice"),
         # the simulator
