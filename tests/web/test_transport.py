@@ -93,3 +93,14 @@ def test_ca_bundle_config(tmp_path):
         load_config(_station_toml(tmp_path, 'url = "http://dash.line:8080"\nca_bundle = "ca.crt"'))
     with pytest.raises(FileNotFoundError):  # a missing bundle stops the station, it does not fall back
         HttpLink("https://dash.line:8443", "t", "st1", ca_bundle=tmp_path / "missing.crt")
+
+
+def test_a_plain_http_dashboard_off_this_host_is_warned_about(caplog):
+    async def make(url: str) -> None:
+        await HttpLink(url, "t", "st1").close()
+
+    for url in ("http://127.0.0.1:8080", "http://localhost:8080", "http://[::1]:8080", "https://dash.line"):
+        asyncio.run(make(url))
+    assert "in clear" not in caplog.text
+    asyncio.run(make("http://dashboard:8080"))
+    assert "the station's token crosses the network in clear" in caplog.text
