@@ -4,10 +4,16 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh dev
-# the browser tests drive Debian's Chromium through playwright (no browser download)
-if [ ! -x /usr/bin/chromium ]; then
+# programs from Debian the tests run: Chromium (through playwright, no browser download), Caddy (the TLS proxy),
+# docker-compose (parses the compose file; no engine is started), psql and openssl
+missing=()
+for tool in chromium:chromium caddy:caddy docker-compose:docker-compose psql:postgresql-client openssl:openssl; do
+  command -v "${tool%%:*}" >/dev/null || missing+=("${tool#*:}")
+done
+if [ ${#missing[@]} -gt 0 ]; then
   SUDO=$([ "$(id -u)" = 0 ] || echo sudo)
-  $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium >/dev/null
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 .venv/bin/ruff check .
 .venv/bin/lint-imports

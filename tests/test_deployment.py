@@ -10,7 +10,6 @@ import fnmatch
 import os
 import re
 import shlex
-import shutil
 import subprocess
 import tomllib
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ from station.service.config import (
     StationSection,
     load_config,
 )
+from tests.tools import require_tool
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -594,16 +594,16 @@ def test_the_tls_proxy(line):
     assert export.spec["depends_on"]["proxy"]["condition"] == "service_healthy"
 
 
-@pytest.mark.skipif(shutil.which("caddy") is None, reason="no caddy binary (apt-get install caddy)")
 def test_caddy_accepts_the_caddyfile(line, tmp_path):
+    require_tool("caddy", "caddy")
     env = {**os.environ, **line["proxy"].env, "XDG_DATA_HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path)}
     r = subprocess.run(["caddy", "validate", "--config", str(CADDYFILE), "--adapter", "caddyfile"], env=env,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "Valid configuration" in r.stdout + r.stderr, r.stdout + r.stderr
 
 
-@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="no docker-compose (apt-get install docker-compose)")
 def test_docker_compose_accepts_the_file():
+    require_tool("docker-compose", "docker-compose")
     r = subprocess.run(["docker-compose", "-f", str(COMPOSE), "config", "-q"], env={**os.environ, **COMPOSE_ENV},
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr

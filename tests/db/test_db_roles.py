@@ -9,7 +9,6 @@ The roles have unique names (other tests share the server) and are dropped after
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import uuid
@@ -26,6 +25,7 @@ from db.roles import PrivilegedLogin, check_central, privilege_problem, refuse_p
 from db.store import RecordStore
 from tests.db.helpers import make_record
 from tests.db.pg import _connect, admin_url, require_pg
+from tests.tools import require_tool
 
 pytestmark = pytest.mark.postgres
 ROOT = Path(__file__).resolve().parents[2]
@@ -46,9 +46,7 @@ def _psql_env(**extra) -> dict:
 def line_db():
     """A records database made the way a line makes it; yields {kind: URL} for owner, dashboard, stations."""
     require_pg()
-    if shutil.which("psql") is None:
-        msg = "psql (the PostgreSQL client) is not installed: deploy/db-roles.sh needs it"
-        pytest.fail(msg) if os.environ.get("CI") == "true" else pytest.skip(msg)
+    require_tool("psql", "postgresql-client", "deploy/db-roles.sh needs it")
     tag = uuid.uuid4().hex[:8]
     prefix, db = f"t{tag}_", f"records_roles_{tag}"
     roles = [f"{prefix}owner", f"{prefix}dashboard", *(f"{prefix}{s.replace('-', '_')}" for s in STATIONS)]

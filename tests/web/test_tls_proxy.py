@@ -7,7 +7,6 @@ login limit holds behind the proxy. Skipped where there is no caddy binary (`apt
 from __future__ import annotations
 
 import os
-import shutil
 import socket
 import subprocess
 import time
@@ -18,13 +17,12 @@ import httpx
 import pytest
 
 from station.service.link import LinkError, tls_context
+from tests.tools import require_tool
 from tests.web.live import live_dashboard, password_of, station_token
 from tests.web.test_transport import _link_report
 from web.security import LoginThrottle
 
 ROOT = Path(__file__).resolve().parents[2]
-CADDY = shutil.which("caddy")
-pytestmark = pytest.mark.skipif(CADDY is None, reason="no caddy binary (apt-get install caddy)")
 
 
 def _free_port() -> int:
@@ -35,13 +33,14 @@ def _free_port() -> int:
 
 @pytest.fixture
 def proxied(web_store, tmp_path):
+    caddy = require_tool("caddy", "caddy")
     with live_dashboard(web_store, https=True, trusted_proxies=["127.0.0.1"]) as (base, app):
         port = _free_port()
         env = {**os.environ, "XDG_DATA_HOME": str(tmp_path / "data"), "XDG_CONFIG_HOME": str(tmp_path / "config"),
                "NTARS_DASHBOARD_HOST": "localhost", "NTARS_DASHBOARD_UPSTREAM": urlsplit(base).netloc,
                "NTARS_HTTPS_PORT": str(port), "NTARS_CADDY_ADMIN": "off"}
         log = (tmp_path / "caddy.log").open("w")
-        proc = subprocess.Popen([CADDY, "run", "--config", str(ROOT / "deploy/Caddyfile"), "--adapter", "caddyfile"],
+        proc = subprocess.Popen([caddy, "run", "--config", str(ROOT / "deploy/Caddyfile"), "--adapter", "caddyfile"],
                                 env=env, stdout=log, stderr=subprocess.STDOUT)
         ca = tmp_path / "data" / "caddy" / "pki" / "authorities" / "local" / "root.crt"
         try:
