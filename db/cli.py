@@ -64,6 +64,11 @@ def add_records_parser(subparsers) -> argparse.ArgumentParser:
     v.add_argument(
         "--expect-head", help="SEQ:HASH, or a file written by --head-out, that must still be intact"
     )
+    v.add_argument("--heads-file", help="the stations' signed heads file to check too (default: "
+                                        "$STATION_HEADS_FILE, else <data dir>.heads.jsonl beside the data dir)")
+    v.add_argument("--chain", choices=("local", "central"),
+                   help="which chain of the heads file this database is (default: local for the data dir's "
+                        "own store, central for any other --db)")
 
     sub.add_parser("heads", help="print the latest chain head (SEQ:HASH)")
     st = sub.add_parser("status", help="a unit's current status under the retest policy")
@@ -174,14 +179,19 @@ def _export(store: RecordStore, args) -> int:
 
 
 def _verify(store: RecordStore, args) -> int:
-    res = store.verify(_expect(args.expect_head))
+    from db.signing import default_heads_file
+
+    data_dir = Path(args.data_dir or os.environ.get("STATION_DATA_DIR") or "var")
+    own = make_url(default_url(data_dir)) == make_url(args.db or default_url(data_dir))
+    chain_name = args.chain or ("local" if own and store.dialect == "sqlite" else "central")
+    res = store.verify(_expect(args.expect_head), args.heads_file or default_heads_file(data_dir), chain_name)
     if not res.ok:
         print(f"verify FAILED after {res.rows} good row(s): {res.problem}")
         return 1
     head = res.head
     text = f"{head.seq}:{head.row_hash}" if head else "0:" + "0" * 64
     print(f"verify ok: {res.runs} run(s), {res.audit_events} audit event(s), {res.fixture_models} fixture "
-          f"model(s), {res.fixture_checks} fixture check(s); head {text}")
+          f"model(s), {res.fixture_checks} fixture check(s), {res.signed_heads} signed head(s); head {text}")
     for note in res.notes:
         print(f"  {note}")
     if args.head_out:

@@ -14,7 +14,7 @@ MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 PG_CHAIN_LOCK = 0x4E54_4152_5301
 # The latest revision in db/migrations/versions (a test keeps the two equal). Lets an up-to-date database
 # open without importing Alembic.
-SCHEMA_HEAD = "0005"
+SCHEMA_HEAD = "0006"
 
 
 def default_url(data_dir: str | os.PathLike | None = None) -> str:

@@ -22,6 +22,7 @@ from db.models import RunRecord, StoredRun, utcnow
 from db.policy import Policy
 from db.queries import load_record
 from db.schema import forward_state, runs
+from db.signing import HeadPublisher
 from db.store import RecordStore
 
 
@@ -65,8 +66,11 @@ class ForwardingStore:
         start: bool = True,
         central_kwargs: dict[str, Any] | None = None,
         central_check: Callable[[sa.Connection], None] | None = None,
+        signer: HeadPublisher | None = None,
     ) -> None:
-        self.local = RecordStore(local_url, policy=policy, clock=clock)
+        # one key signs both chains: the local store's heads, and the central heads each forwarded run yields
+        self.signer = signer
+        self.local = RecordStore(local_url, policy=policy, clock=clock, signer=signer, heads_chain="local")
         self.central_url = central_url
         self.target = redact(central_url)
         self.policy = policy
@@ -76,6 +80,7 @@ class ForwardingStore:
         self._central_check = central_check  # raises when the central login must not be used (db.roles)
         self._central: RecordStore | None = None
         self._wake = threading.Event()
+        self._publish_due = threading.Event()  # the forwarding thread publishes a central head when set
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         with self.local.write_engine.begin() as conn:
@@ -99,6 +104,14 @@ class ForwardingStore:
         )  # committed locally before we return: that is the acknowledgement
         self._wake.set()
         return stored
+
+    def publish_heads(self) -> None:
+        """Sign and publish the local head now and the central one from the forwarding thread (which owns the
+        central connection) as soon as the central store answers."""
+        self.local.publish_heads()
+        if self.signer is not None:
+            self._publish_due.set()
+            self._wake.set()
 
     def close(self, flush_timeout: float = 0.0) -> None:
         if flush_timeout > 0:
@@ -150,6 +163,9 @@ class ForwardingStore:
         while not self._stop.is_set():
             try:
                 sent = self.forward_pending()
+                if self._publish_due.is_set():
+                    self._central_store().publish_head()  # raises while the central store is away: retried
+                    self._publish_due.clear()
                 backoff = self.retry_interval
                 if sent == 0:
                     self._wake.wait(self.retry_interval)
@@ -191,7 +207,8 @@ class ForwardingStore:
     def _central_store(self) -> RecordStore:
         if self._central is None:
             # create_dir=False: a central SQLite file on an absent mount must fail, not be created locally.
-            central = RecordStore(self.central_url, policy=self.policy, create_dir=False, **self._central_kwargs)
+            central = RecordStore(self.central_url, policy=self.policy, create_dir=False, signer=self.signer,
+                                  heads_chain="central", **self._central_kwargs)
             if self._central_check is not None:
                 try:
                     with central.engine.connect() as conn:

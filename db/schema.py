@@ -16,7 +16,7 @@ metadata = sa.MetaData()
 # Tables the application only ever INSERTs into; the migration installs triggers refusing UPDATE/DELETE.
 RECORD_TABLES = (
     "units", "runs", "measurements", "parameters", "audit_events", "dispositions", "fixture_models",
-    "fixture_checks",
+    "fixture_checks", "station_keys", "chain_heads",
 )
 
 
@@ -184,6 +184,33 @@ fixture_checks = sa.Table(
     sa.Column("residuals", sa.Text, nullable=False),  # canonical JSON
     sa.Column("recording_path", sa.Text),
     sa.Index("ix_fixture_checks_fixture_at", "fixture_id", "seq"),
+)
+
+# Each station's Ed25519 public key (db/signing.py), registered by the station itself on first use; the
+# registration is also a `station.key` audit event in the chain, and verify checks the two against each other.
+station_keys = sa.Table(
+    "station_keys",
+    metadata,
+    sa.Column("station", sa.String(64), primary_key=True),
+    sa.Column("public_key", sa.String(64), primary_key=True),  # raw 32 bytes, hex
+    sa.Column("registered_at", UTCDateTime, nullable=False),
+    sa.Column("audit_event_id", sa.Uuid, sa.ForeignKey("audit_events.event_id"), nullable=False),
+)
+
+# The head log (0006): chain heads of this database, each signed by the station that published it. Not in
+# the chain itself (the signature, not a hash, is what protects a head); append-only like the records.
+chain_heads = sa.Table(
+    "chain_heads",
+    metadata,
+    sa.Column("head_id", sa.Uuid, primary_key=True),
+    sa.Column("station", sa.String(64), nullable=False),
+    sa.Column("chain", sa.String(16), nullable=False),  # "local" (a station's own store) or "central"
+    sa.Column("seq", sa.BigInteger, nullable=False),
+    sa.Column("row_hash", sa.String(64), nullable=False),
+    sa.Column("at", UTCDateTime, nullable=False),
+    sa.Column("public_key", sa.String(64), nullable=False),
+    sa.Column("signature", sa.String(128), nullable=False),  # Ed25519 over db.signing.statement(), hex
+    sa.Index("ix_chain_heads_station_seq", "station", "seq"),
 )
 
 roles = sa.Table(

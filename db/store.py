@@ -24,6 +24,7 @@ from db.models import (
 )
 from db.policy import Policy, RetestLimitError
 from db.schema import audit_events, dispositions, runs, users
+from db.signing import HeadPublisher, publish_quietly
 from db.status import unit_status
 from db.users import UsersMixin
 
@@ -41,9 +42,14 @@ class RecordStore(UsersMixin, FixtureRecordsMixin):
         clock: Callable[[], datetime] = utcnow,
         migrate_on_open: bool = True,
         create_dir: bool = True,
+        signer: HeadPublisher | None = None,
+        heads_chain: str = "local",
         **engine_kwargs: Any,
     ) -> None:
         self.url = normalize_url(url)
+        # with a signer, every stored run's head is signed and published (db/signing.py)
+        self.signer = signer
+        self.heads_chain = heads_chain
         self.policy = policy or Policy()
         self.clock = clock
         # Two engines on SQLite: `engine` for reads (and for callers' queries), `write_engine` for appends.
@@ -98,6 +104,7 @@ class RecordStore(UsersMixin, FixtureRecordsMixin):
                     duplicate=True,
                 )
             attempt, seq, h = append.insert_run(conn, record, self.clock())
+        publish_quietly(self.signer, self.write_engine, self.heads_chain, seq, h)
         return StoredRun(run_id=record.run_id, serial=record.serial, attempt=attempt, seq=seq, row_hash=h)
 
     def has_run(self, run_id: uuid.UUID) -> bool:
@@ -220,11 +227,19 @@ class RecordStore(UsersMixin, FixtureRecordsMixin):
             seq, h = append.chain_tail(conn)
         return None if seq == 0 else ChainHead(seq=seq, row_hash=h)
 
-    def verify(self, expect_head: str | None = None):
+    def publish_head(self) -> dict | None:
+        """Sign and publish the current tail now; raises on failure."""
+        return None if self.signer is None else self.signer.publish(self.write_engine, self.heads_chain)
+
+    def publish_heads(self) -> None:
+        """The hourly head of `station serve`: published, or a warning logged."""
+        publish_quietly(self.signer, self.write_engine, self.heads_chain)
+
+    def verify(self, expect_head: str | None = None, heads_file=None, chain_name: str | None = None):
         from db.verify import verify_chain
 
         with self.engine.connect() as conn:
-            return verify_chain(conn, expect_head)
+            return verify_chain(conn, expect_head, heads_file, chain_name or self.heads_chain)
 
 
 def disposition_content(d: dict) -> dict:

@@ -12,6 +12,7 @@ from typing import Any
 import sqlalchemy as sa
 
 from db import append
+from db.crosscheck import password_digest
 from db.models import ROLES
 from db.schema import api_tokens, users
 
@@ -57,7 +58,8 @@ class UsersMixin:
                     username=username, role=role, password_hash=password_hash, created_at=now, station=station
                 )
             )
-            after = {"username": username, "role": role, **({"station": station} if station else {})}
+            after = {"username": username, "role": role, **({"station": station} if station else {}),
+                     "password": password_digest(password_hash)}  # verify sees a swapped hash (db/crosscheck.py)
             append.append_audit(conn, now, actor, "user.create", "users", username, None, after)
         return self.get_user(username)
 
@@ -93,7 +95,8 @@ class UsersMixin:
 
     def set_password_hash(self, username: str, password_hash: str, actor: str) -> dict:
         """A new password also revokes the user's API tokens: a reset usually means the old credentials leaked."""
-        user = self._change_user(username, actor, "user.password", {"password_hash": password_hash}, {})
+        user = self._change_user(username, actor, "user.password", {"password_hash": password_hash},
+                                 {"password": password_digest(password_hash)})
         now = self.clock()
         with self.write_engine.begin() as conn:
             live = conn.execute(sa.select(api_tokens.c.token_sha256, api_tokens.c.label).where(

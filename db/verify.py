@@ -4,9 +4,11 @@ that is not as written.
 For each row: is its stored hash the hash of its content (else *altered*), is it chained to the row before it
 (else *reordered* if the row it was chained to is elsewhere in the table, *missing* if the sequence has a
 gap, or *altered* if the predecessor was re-hashed)? Then the dispositions are compared with the audit
-events that recorded them, both ways (a row differing from its event, an event whose row is gone), and an
+events that recorded them, both ways (a row differing from its event, an event whose row is gone), so are
+units, users and API tokens (db/crosscheck.py), and an
 exported head (`seq:hash`) is checked to still be in the chain, which is what catches rows removed from the
-end or a chain rewritten from some point on.
+end or a chain rewritten from some point on. Signed heads (db/heads.py) do that without being handed one: the
+database's head log and the heads file outside it, each head's signature checked against its station's key.
 """
 
 from __future__ import annotations
@@ -14,11 +16,12 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
-from db import chain
+from db import chain, crosscheck, heads
 from db.append import CHAIN_TABLES
 from db.models import ChainHead
 from db.schema import audit_events, dispositions, fixture_checks, fixture_models, measurements, parameters, runs
@@ -28,7 +31,7 @@ BATCH = 2000
 
 @dataclass
 class Problem:
-    kind: str  # altered | missing | reordered
+    kind: str  # altered | missing | reordered | forged (a head not signed by its station's registered key)
     table: str | None
     seq: int | None
     row_id: str | None
@@ -46,6 +49,7 @@ class VerifyResult:
     audit_events: int = 0
     fixture_models: int = 0
     fixture_checks: int = 0
+    signed_heads: int = 0
     head: ChainHead | None = None
     problem: Problem | None = None
     notes: list[str] = field(default_factory=list)
@@ -206,32 +210,78 @@ def parse_head(text: str) -> tuple[int, str]:
     return int(seq), h
 
 
-def verify_chain(conn: Connection, expect_head: str | None = None) -> VerifyResult:
+def verify_chain(conn: Connection, expect_head: str | None = None, heads_file: Path | str | None = None,
+                 chain_name: str = "central") -> VerifyResult:
+    """`heads_file`: the append-only file of signed heads (db/signing.py); its heads of `chain_name` (this
+    database's chain: "local" for a station's own store) are checked with the head log's."""
     res = VerifyResult()
     want = parse_head(expect_head) if expect_head else None
-    hashes: dict[int, str] = {want[0]: ""} if want else {}
+    signed = heads.db_heads(conn)
+    if heads_file is not None and Path(heads_file).is_file():
+        try:
+            in_file, other = heads.file_heads(Path(heads_file), chain_name)
+        except heads.HeadsFileError as exc:
+            res.problem = Problem("altered", None, None, None, str(exc))
+            return res
+        signed += in_file
+        res.notes.append(f"heads file {heads_file}: {len(in_file)} heads of the {chain_name} chain"
+                         + (f" ({other} of another chain)" if other else ""))
+    elif heads_file is not None:
+        res.notes.append(f"no heads file at {heads_file}")
+    hashes: dict[int, str] = {h.seq: "" for h in signed}
+    if want:
+        hashes[want[0]] = ""
     _walk(conn, res, hashes)
     if res.problem is None:
         _check_dispositions(conn, res)
+    if res.problem is None and (found := crosscheck.first_finding(conn)) is not None:
+        res.problem = Problem(found[0], found[1], None, found[2], found[3])
+    if res.problem is None:
+        _check_signed_heads(conn, res, signed, hashes)
     if res.problem is None and want is not None:
-        seq, h = want
-        if res.head is None or res.head.seq < seq:
-            res.problem = Problem(
-                "missing",
-                None,
-                seq,
-                None,
-                f"the exported head is seq {seq} but the chain ends at "
-                f"{res.head.seq if res.head else 0}: rows were removed from the end",
-            )
-        elif hashes.get(seq) != h:
-            res.problem = Problem(
-                "altered",
-                None,
-                seq,
-                None,
-                "the row at the exported head's seq has another hash: the chain was rewritten",
-            )
-        else:
-            res.notes.append(f"exported head seq {seq} is intact")
+        _check_expected(res, want, hashes)
     return res
+
+
+def _check_signed_heads(conn: Connection, res: VerifyResult, signed: list, hashes: dict[int, str]) -> None:
+    keys, bad = heads.registered_keys(conn)
+    if bad is not None:
+        res.problem = Problem("missing", "station_keys", None, None, bad)
+        return
+    end = res.head.seq if res.head else 0
+    for h in signed:
+        found = heads.check_head(h, keys, hashes, end)
+        if found is not None:
+            res.problem = Problem(found[0], "chain_heads", h.seq, h.station, found[1])
+            return
+    res.signed_heads = len(signed)
+    if signed:
+        newest = max(signed, key=lambda h: h.seq)
+        stations = sorted({h.station for h in signed})
+        res.notes.append(f"{len(signed)} signed heads intact (stations {', '.join(stations)}); the newest at "
+                         f"seq {newest.seq}, rows after it are covered by no signature yet")
+    else:
+        res.notes.append("no signed heads published: a rewrite re-hashed to the end would not show")
+
+
+def _check_expected(res: VerifyResult, want: tuple[int, str], hashes: dict[int, str]) -> None:
+    seq, h = want
+    if res.head is None or res.head.seq < seq:
+        res.problem = Problem(
+            "missing",
+            None,
+            seq,
+            None,
+            f"the exported head is seq {seq} but the chain ends at "
+            f"{res.head.seq if res.head else 0}: rows were removed from the end",
+        )
+    elif hashes.get(seq) != h:
+        res.problem = Problem(
+            "altered",
+            None,
+            seq,
+            None,
+            "the row at the exported head's seq has another hash: the chain was rewritten",
+        )
+    else:
+        res.notes.append(f"exported head seq {seq} is intact")

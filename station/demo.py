@@ -89,7 +89,10 @@ async def run_demo(args, ready=None) -> int:
     data.mkdir(parents=True, exist_ok=True)
     plan, _ = compile_recipe(args.recipe)
     db_url = f"sqlite:///{data / 'records.sqlite'}"
-    store = RecordStore(db_url, policy=Policy(max_attempts={plan.recipe_name: plan.max_attempts}))
+    from db.signing import HeadPublisher
+
+    store = RecordStore(db_url, policy=Policy(max_attempts={plan.recipe_name: plan.max_attempts}),
+                        signer=HeadPublisher.for_station("demo-station", data))
     app = create_app(WebConfig(db_url=db_url, host=args.host, port=args.port, recordings_roots=[data]), store)
     creds = demo_users(store, app.state.passwords)
     server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning"))

@@ -26,12 +26,14 @@ async def run_command(args, plan) -> int:
     if not args.no_records:
         from db.forward import ForwardingStore
         from db.policy import Policy
+        from db.signing import HeadPublisher
         from db.store import RecordStore
 
         policy = Policy(max_attempts={plan.recipe_name: plan.max_attempts})  # the recipe's retest policy
+        signer = HeadPublisher.for_station(args.station_name, data_dir(args))  # every run's head, signed
         # local first, always; the central store gets it when it can (store-and-forward)
-        writer = (ForwardingStore(db_url(args), args.central, policy=policy) if args.central
-                  else RecordStore(db_url(args), policy=policy))
+        writer = (ForwardingStore(db_url(args), args.central, policy=policy, signer=signer) if args.central
+                  else RecordStore(db_url(args), policy=policy, signer=signer))
     journal = Journal(data_dir(args) / "inflight")
     try:
         # before anything else: a plate the last process did not finish gets its records, its units a reboot

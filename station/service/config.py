@@ -87,6 +87,8 @@ class StationSection(_Strict):
     shutdown_grace_s: float = Field(300.0, ge=0.0)  # wall seconds to let the cycle in hand finish
     # a central PostgreSQL login that is a superuser or owns the tables is refused unless this says otherwise
     allow_privileged_db: bool = False
+    # the append-only file of signed chain heads (db/signing.py); default: beside data_dir, <data_dir>.heads.jsonl
+    heads_file: Path | None = None
 
 
 class DashboardSection(_Strict):

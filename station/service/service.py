@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 
 
 class StationService:
+    HEADS_INTERVAL_S = 3600.0
     def __init__(self, cfg: StationConfig, writer=None, sim_factory=None) -> None:
         self.cfg = cfg
         self.name = cfg.station.name
@@ -82,7 +83,8 @@ class StationService:
         if self.cfg.dashboard is not None:
             self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name)
         self._tasks = [asyncio.create_task(self._report_loop(), name="report"),
-                       asyncio.create_task(self._feed_loop(), name="feed")]
+                       asyncio.create_task(self._feed_loop(), name="feed"),
+                       asyncio.create_task(self._heads_loop(), name="heads")]
         log.info("station %s: %d bays, recipe %s", self.name, len(self.bays), plan.recipe_name)
         return self
 
@@ -142,6 +144,7 @@ class StationService:
         # the loops end on a flag: a cancel can be swallowed on 3.11 by a wait_for whose wait just finished
         self._loops_stop = True
         self._changed.set()
+        self._stopping.set()  # ends the heads loop's hourly wait
         _, late = await asyncio.wait(self._tasks, timeout=3.0) if self._tasks else (set(), set())
         for t in late:
             t.cancel()
@@ -264,6 +267,15 @@ class StationService:
             with contextlib.suppress(LinkError):
                 await self._send_report()
 
+    async def _heads_loop(self) -> None:
+        """A signed chain head at start and every HEADS_INTERVAL_S, even when no run is stored (db/signing.py):
+        an idle station's heads still pin the chain, so a rewrite of older rows shows within the hour."""
+        publish = getattr(self.writer, "publish_heads", None)
+        while publish is not None and not self._loops_stop:
+            await asyncio.to_thread(publish)
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._stopping.wait(), self.HEADS_INTERVAL_S)
+
     async def _send_report(self) -> None:
         if self.link is None:
             return
@@ -282,16 +294,19 @@ def _open_writer(cfg: StationConfig, plan):
     from db.engine import default_url
     from db.forward import ForwardingStore
     from db.policy import Policy
+    from db.signing import HeadPublisher
     from db.store import RecordStore
 
     policy = Policy(max_attempts={plan.recipe_name: plan.max_attempts})
     local = cfg.station.db or default_url(str(cfg.station.data_dir))
+    signer = HeadPublisher.for_station(cfg.station.name, cfg.station.data_dir, cfg.station.heads_file)
     if cfg.station.central:
         from db.roles import check_central, refuse_privileged
 
         if cfg.station.allow_privileged_db:  # a test bench or the demo; never a line
             log.warning("[station] allow_privileged_db: the central login is not checked")
-            return ForwardingStore(local, cfg.station.central, policy=policy)
+            return ForwardingStore(local, cfg.station.central, policy=policy, signer=signer)
         check_central(cfg.station.central)  # a superuser or the tables' owner could rewrite the records
-        return ForwardingStore(local, cfg.station.central, policy=policy, central_check=refuse_privileged)
-    return RecordStore(local, policy=policy)
+        return ForwardingStore(local, cfg.station.central, policy=policy, central_check=refuse_privileged,
+                               signer=signer)
+    return RecordStore(local, policy=policy, signer=signer)

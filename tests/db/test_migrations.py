@@ -21,7 +21,7 @@ def test_open_migrates_empty_database_to_head(empty_db_url):
     RecordStore(db_url).close()  # second open: already at head, nothing to do
     engine = make_engine(db_url)
     with engine.connect() as conn:
-        assert MigrationContext.configure(conn).get_current_revision() == "0005"
+        assert MigrationContext.configure(conn).get_current_revision() == "0006"
         names = set(sa.inspect(conn).get_table_names())
         roles = {r.name for r in conn.execute(sa.text("SELECT name FROM roles"))}
     engine.dispose()

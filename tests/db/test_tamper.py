@@ -12,6 +12,7 @@ from sqlalchemy.exc import DBAPIError
 
 from db import chain
 from db.schema import RECORD_TABLES, runs
+from db.signing import HeadPublisher
 from db.store import RecordStore
 from tests.db.helpers import make_record
 
@@ -24,6 +25,8 @@ ANY_COLUMN = {
     "dispositions": "actor",
     "fixture_models": "made_by",
     "fixture_checks": "made_by",
+    "station_keys": "station",
+    "chain_heads": "station",
 }
 
 
@@ -54,10 +57,11 @@ def drop_triggers(store: RecordStore) -> None:
             raw(store, f"DROP TRIGGER {t}_append_only ON {t}", f"DROP TRIGGER {t}_no_truncate ON {t}")
 
 
-def test_triggers_refuse_raw_update_and_delete_on_every_record_table(filled):
+def test_triggers_refuse_raw_update_and_delete_on_every_record_table(filled, tmp_path):
     store, _ = filled
     store.add_fixture_model("FX-0007", {"level_x_deg": 0.1}, "tech.tom")  # so the fixture tables have rows
     store.add_fixture_check("FX-0007", 1, True, {"level_x_deg": 0.001}, "tech.tom")
+    HeadPublisher.for_station("ST-01", tmp_path / "var").publish(store.write_engine, "local")  # keys, heads
     for table in RECORD_TABLES:
         col = ANY_COLUMN[table]
         for sql in (f"UPDATE {table} SET {col} = {col}", f"DELETE FROM {table}"):
@@ -146,7 +150,9 @@ def test_exported_head_catches_truncation_and_a_rewritten_chain(filled):
     for t in ("measurements", "parameters"):
         raw(store, f"DELETE FROM {t} WHERE run_id IN (SELECT run_id FROM runs WHERE seq = 8)")
     raw(store, "DELETE FROM runs WHERE seq = 8")
-    assert store.verify().ok  # a removed tail is invisible from inside the database ...
+    assert problem(store).table == "units"  # its unit is left without a run ...
+    raw(store, "DELETE FROM units WHERE serial = 'NTA000009'")
+    assert store.verify().ok  # ... and with it gone too, a removed tail is invisible from inside the database ...
     p = problem(store, head)  # ... but not against the head kept outside it
     assert (p.kind, p.seq) == ("missing", 8)
 
