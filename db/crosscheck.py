@@ -116,8 +116,18 @@ def check_tokens(conn: Connection) -> Finding | None:
     return None
 
 
-def first_finding(conn: Connection) -> Finding | None:
-    for check in (check_units, check_users, check_tokens):
+def _readable(conn: Connection, table: str) -> bool:
+    # a station's login may not read users or tokens (db/roles.py): verify then checks what it can see
+    if conn.dialect.name != "postgresql":
+        return True
+    return bool(conn.execute(sa.text("SELECT has_table_privilege(:t, 'SELECT')"), {"t": table}).scalar())
+
+
+def first_finding(conn: Connection, notes: list[str]) -> Finding | None:
+    for table, check in (("units", check_units), ("users", check_users), ("api_tokens", check_tokens)):
+        if not _readable(conn, table):
+            notes.append(f"{table} not checked: this database login may not read them")
+            continue
         found = check(conn)
         if found is not None:
             return found

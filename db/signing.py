@@ -74,8 +74,8 @@ class StationKey:
         ).hex()
 
     @classmethod
-    def load_or_create(cls, station: str, data_dir: Path | str) -> StationKey:
-        path = Path(data_dir) / KEY_FILE
+    def load_or_create(cls, station: str, data_dir: Path | str, key_file: Path | str | None = None) -> StationKey:
+        path = Path(key_file) if key_file is not None else Path(data_dir) / KEY_FILE
         path.parent.mkdir(parents=True, exist_ok=True)
         try:
             # O_EXCL: two processes starting at once must not each make a key and overwrite the other's
@@ -133,9 +133,10 @@ class HeadPublisher:
         self.published = 0
 
     @classmethod
-    def for_station(cls, station: str, data_dir: Path | str, heads_file: Path | str | None = None
-                    ) -> HeadPublisher:
-        return cls(StationKey.load_or_create(station, data_dir), heads_file or default_heads_file(data_dir))
+    def for_station(cls, station: str, data_dir: Path | str, heads_file: Path | str | None = None,
+                    key_file: Path | str | None = None) -> HeadPublisher:
+        return cls(StationKey.load_or_create(station, data_dir, key_file),
+                   heads_file or default_heads_file(data_dir))
 
     def publish(self, engine: sa.Engine, chain_name: str, seq: int | None = None,
                 row_hash: str | None = None) -> dict | None:

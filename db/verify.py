@@ -234,7 +234,7 @@ def verify_chain(conn: Connection, expect_head: str | None = None, heads_file: P
     _walk(conn, res, hashes)
     if res.problem is None:
         _check_dispositions(conn, res)
-    if res.problem is None and (found := crosscheck.first_finding(conn)) is not None:
+    if res.problem is None and (found := crosscheck.first_finding(conn, res.notes)) is not None:
         res.problem = Problem(found[0], found[1], None, found[2], found[3])
     if res.problem is None:
         _check_signed_heads(conn, res, signed, hashes)

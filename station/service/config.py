@@ -2,7 +2,8 @@
 
 [station]   name, data_dir, db (local store), central (the line's PostgreSQL, store-and-forward), recipe,
             speed (simulated bays only: at most this fast; a bay's own world clock times its runs), shutdown_grace_s,
-            allow_privileged_db (run even when the central login is a superuser or the tables' owner)
+            allow_privileged_db (run even when the central login is a superuser or the tables' owner),
+            heads_file, key_file (signed chain heads, db/signing.py)
 [dashboard] url, token (or token_env / token_file), heartbeat_s
 [queue]     file (CSV of serial numbers), generate (the demo's endless feeder), idle_s
 [[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects, fixture_seed,
@@ -89,6 +90,8 @@ class StationSection(_Strict):
     allow_privileged_db: bool = False
     # the append-only file of signed chain heads (db/signing.py); default: beside data_dir, <data_dir>.heads.jsonl
     heads_file: Path | None = None
+    # the station's Ed25519 signing key (made on first start, mode 0600); default: data_dir/station-key.pem
+    key_file: Path | None = None
 
 
 class DashboardSection(_Strict):

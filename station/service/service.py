@@ -299,7 +299,8 @@ def _open_writer(cfg: StationConfig, plan):
 
     policy = Policy(max_attempts={plan.recipe_name: plan.max_attempts})
     local = cfg.station.db or default_url(str(cfg.station.data_dir))
-    signer = HeadPublisher.for_station(cfg.station.name, cfg.station.data_dir, cfg.station.heads_file)
+    signer = HeadPublisher.for_station(cfg.station.name, cfg.station.data_dir, cfg.station.heads_file,
+                                       cfg.station.key_file)
     if cfg.station.central:
         from db.roles import check_central, refuse_privileged
 

@@ -23,6 +23,7 @@ from sqlalchemy.engine import make_url
 from db.batches import BatchQueue
 from db.forward import ForwardingStore
 from db.roles import PrivilegedLogin, check_central, privilege_problem, refuse_privileged
+from db.signing import HeadPublisher
 from db.store import RecordStore
 from tests.db.helpers import make_record
 from tests.db.pg import _connect, admin_url, require_pg
@@ -97,7 +98,7 @@ ATTACKS = ["ALTER TABLE {t} DISABLE TRIGGER USER", "ALTER TABLE {t} DISABLE TRIG
 
 
 COLUMN = {"runs": "outcome", "audit_events": "actor", "measurements": "value", "dispositions": "kind",
-          "fixture_models": "model"}
+          "fixture_models": "model", "chain_heads": "row_hash", "station_keys": "public_key"}
 
 
 def _attacks(urls, table: str) -> list[str]:
@@ -105,10 +106,13 @@ def _attacks(urls, table: str) -> list[str]:
 
 
 @pytest.mark.parametrize("kind", ["dashboard", "st-a"])
-def test_no_program_login_can_get_around_the_append_only_rule(line_db, kind):
-    store = RecordStore(line_db[kind])  # opening checks the schema (SELECT on alembic_version)
+def test_no_program_login_can_get_around_the_append_only_rule(line_db, kind, tmp_path):
+    # opening checks the schema (SELECT on alembic_version); the signer registers its key and signs the head
+    signer = HeadPublisher.for_station(kind, tmp_path, tmp_path / "heads.jsonl")
+    store = RecordStore(line_db[kind], signer=signer)
     try:
         stored = store.write_run(make_record(f"NTR{uuid.uuid4().hex[:7].upper()}", station="st-a"))
+        assert signer.published == 1
         with store.engine.connect() as conn:
             assert privilege_problem(conn) is None
             assert conn.execute(sa.text("SELECT count(*) FROM runs WHERE run_id = :r"),
@@ -116,7 +120,8 @@ def test_no_program_login_can_get_around_the_append_only_rule(line_db, kind):
         assert store.verify().ok
     finally:
         store.close()
-    for table in ("runs", "audit_events", "measurements", "dispositions", "fixture_models"):
+    for table in ("runs", "audit_events", "measurements", "dispositions", "fixture_models", "chain_heads",
+                  "station_keys"):
         assert _refused(line_db[kind], _attacks(line_db, table)) == [], (kind, table)
 
 

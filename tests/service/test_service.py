@@ -13,6 +13,7 @@ from db.store import RecordStore
 from station.service.cli import start_sim_bay
 from station.service.config import ConfigError, load_config
 from station.service.service import StationService
+from tests.db.helpers import make_record
 from tests.service.helpers import station_toml, wait_for
 
 pytestmark = pytest.mark.timeout(240)
@@ -77,6 +78,29 @@ async def test_a_hardware_bay_with_no_fixture_model_refuses_plates_and_says_why(
         assert svc.bays["bay-1"].state == "idle" and svc.bays["bay-1"].plates_done == 0
     finally:
         await svc.shutdown(grace_s=0)
+
+
+async def test_the_station_signs_its_chain_head_at_start_and_every_interval(tmp_path, monkeypatch):
+    data, heads = tmp_path / "st-k", tmp_path / "elsewhere" / "heads.jsonl"
+    with RecordStore(f"sqlite:///{data / 'records.sqlite'}") as earlier:  # a chain with a run in it
+        earlier.write_run(make_record("NTA000001", "PASS", 0, station="st-k"))
+    path = tmp_path / "station.toml"
+    path.write_text(f'[station]\nname = "st-k"\ndata_dir = "{data}"\nheads_file = "{heads}"\n'
+                    f'recipe = "{station_toml(tmp_path, "x", {}).parent / "nt-ars-fast.toml"}"\n'
+                    '[[bay]]\nname = "bay-1"\ngimbal = "tcp://127.0.0.1:9"\nunits = ["/dev/null"]\n'
+                    "fixture_check = false\n")
+    monkeypatch.setattr(StationService, "HEADS_INTERVAL_S", 0.2)  # the hour, shortened
+    svc = await StationService(load_config(path)).start()
+    try:
+        await wait_for(lambda: heads.exists() and len(heads.read_text().splitlines()) >= 3, 30, "three heads")
+    finally:
+        await svc.shutdown(grace_s=0)
+    assert oct((data / "station-key.pem").stat().st_mode & 0o777) == "0o600"
+    lines = [json.loads(x) for x in heads.read_text().splitlines()]
+    assert {(x["station"], x["chain"], x["seq"]) for x in lines} == {("st-k", "local", 2)}  # the run, its key event
+    with store_of(svc) as store:
+        res = store.verify(heads_file=heads)
+    assert res.ok and res.signed_heads == 2 * len(lines), res
 
 
 async def test_commands_are_checked_and_refusals_say_why(tmp_path):
