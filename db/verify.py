@@ -249,7 +249,12 @@ def _check_signed_heads(conn: Connection, res: VerifyResult, signed: list, hashe
         res.problem = Problem("missing", "station_keys", None, None, bad)
         return
     end = res.head.seq if res.head else 0
+    checked: set[tuple] = set()
     for h in signed:
+        same = (h.station, h.chain, h.seq, h.row_hash, h.at, h.public_key, h.signature)
+        if same in checked:  # the file's copy of a head-log head: one signature check for both
+            continue
+        checked.add(same)
         found = heads.check_head(h, keys, hashes, end)
         if found is not None:
             res.problem = Problem(found[0], "chain_heads", h.seq, h.station, found[1])
