@@ -32,6 +32,8 @@ def test_enable_brings_the_login_back_but_not_the_old_tokens(dashboard, web_stor
     trail = login(base, "quinn").get("/api/v1/audit", params={"target_table": "users", "target_id": "tess"})
     actions = [e["action"] for e in trail.json()["events"]]
     assert "user.disable" in actions and "user.enable" in actions and "token.revoke" in actions
+    res = web_store.verify()  # the users table still agrees with its replayed audit events
+    assert res.ok, res.problem
 
 
 def test_cli_enable(dashboard, web_store, capsys):
