@@ -7,6 +7,10 @@ document times and the cycle accounting all read a `Clock`.
 - In-process simulated bays bring their own clock (fixtures.bay.WorldClock, duck-typed): the world is the
   time master and wakes the station's sleepers itself.
 
+A clock whose `lockstep` attribute is true (the in-process world's) also waits for the station to read what
+the units sent before it goes on: a reader on it reads as soon as bytes come, never on a wall-clock period
+(`lockstep()`), or each of the world's blocks would wait for that period.
+
 `hold()` marks a request in flight, or the station's own computing: a world clock does not advance meanwhile
 (a Modbus or serial exchange, an analysis, takes no simulated time), a wall clock ignores it. Timeouts
 (`timeout`, `wait_for`) expire on the clock, and never before `min_wall` wall seconds, because links and a
@@ -99,6 +103,11 @@ class TickClock:
 
     def hold(self, max_wall_s: float | None = None) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext()
+
+
+def lockstep(clock) -> bool:
+    """Whether the clock's time waits for the station's reads (see the module's doc)."""
+    return bool(getattr(clock, "lockstep", False))
 
 
 def hold(clock, max_wall_s: float | None = None) -> contextlib.AbstractContextManager:

@@ -112,6 +112,7 @@ class UnitDriver:
             raise ValueError("time_scale must be > 0")
         self.port, self.retries, self.time_scale, self.baudrate = port, retries, time_scale, baudrate
         self.clock = clock if clock is not None else clk.WallClock(time_scale)
+        self._lockstep = clk.lockstep(self.clock)
         self.timeout_s, self.link_timeout_s, self.boot_timeout_s = timeout_s, link_timeout_s, boot_timeout_s
         self.on_link_change = on_link_change
         self.on_frame: Callable[[str, int, int, bytes], None] | None = None  # every command and answer, for the record
@@ -197,7 +198,8 @@ class UnitDriver:
         return {"frames": r[0] + p.frames, "crc_errors": r[1] + p.crc_errors, "dropped_bytes": r[2] + p.dropped_bytes,
                 "sample_gaps": s.missing, "gap_events": s.gap_events, "records": s.records, "blocks": s.blocks,
                 "evicted": s.evicted, "stale_records": s.stale, "link_ok": self.link_ok,
-                **{k: self._stats[k] for k in ("timeouts", "retries", "unmatched", "decode_errors", "stalls")}}
+                **{k: self._stats[k] for k in ("timeouts", "retries", "unmatched", "decode_errors", "stalls",
+                                               "paced_reads")}}
 
     # ---- commands ----------------------------------------------------------------------------------------
     async def identify(self) -> Identity:
@@ -409,13 +411,17 @@ class UnitDriver:
     async def _wait_input(self, loop: asyncio.AbstractEventLoop, fd: int, got: int) -> bool:
         """Sleep until there is something to read. While only a slow stream flows, read it every STREAM_READ_S
         (the engine's pump takes samples no more often than that, and a wake-up per write of the unit cost
-        more than the decoding); while an answer is awaited, nothing streams or a read brought much (a pty
-        holds only ~20 KB: a fast simulation would fill it), wake as soon as bytes come."""
+        more than the decoding); while an answer is awaited, nothing streams, a read brought much (a pty
+        holds only ~20 KB: a fast simulation would fill it) or the clock is a lockstep one, wake as soon as
+        bytes come."""
         self._wake = wake = loop.create_future()
         had_data = 0 < got <= PACED_READ_MAX
-        eager = bool(self._pending) or not self.streaming
+        # a lockstep clock (an in-process world) waits for this read before it goes on: a paced read would stop
+        # the world for STREAM_READ_S of wall time per block, and it writes once per block anyway
+        eager = bool(self._pending) or not self.streaming or self._lockstep
         if not eager and had_data:
             timer = loop.call_later(STREAM_READ_S, _resolve, wake)  # _exchange resolves it early
+            self._stats["paced_reads"] += 1
         else:
             loop.add_reader(fd, _resolve, wake, True)
             timer = loop.call_later(STALL_S if self._parser.buffered > 1 else WATCH_S, _resolve, wake)
