@@ -26,7 +26,13 @@ def db_url(args) -> str:
     return getattr(args, "db", None) or os.environ.get("STATION_DB") or default_url(str(data_dir(args)))
 
 
-def build_parser() -> argparse.ArgumentParser:
+CORE_COMMANDS = ("run", "recipe", "unit", "analyze")  # their parsers are built here, without other imports
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole CLI's parser; for an `argv` that names one of CORE_COMMANDS, only the core commands' (the other
+    subcommands' modules import sqlalchemy's, fastapi's and the exports' code: a second of a `station run`'s
+    start-up on a loaded machine)."""
     p = argparse.ArgumentParser(prog="station", description=__doc__)
     p.add_argument("--version", action="version", version=f"station {__version__}")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -87,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--json", action="store_true")
     an.set_defaults(func=lambda a: _lazy("station.analyze_cmd", "analyze_command")(a.file, a.json))
 
+    if argv is not None and _command(argv) in CORE_COMMANDS:
+        return p
     from db.cli import add_records_parser
     from station.gimbal_cli import add_gimbal_parser
     from station.service.cli import add_serve_parser
@@ -104,6 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_demo_parser(sub)
     add_web_parsers(sub)
     return p
+
+
+def _command(argv: list[str]) -> str | None:
+    """The subcommand `argv` names: its first word that is not an option (the top level's take no value)."""
+    return next((a for a in argv if not a.startswith("-")), None)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -219,7 +232,8 @@ def _stdout_closed() -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     try:  # building the parser imports the subcommands' modules: a Ctrl-C there is an exit, not a traceback
-        args = build_parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else argv
+        args = build_parser(argv).parse_args(argv)
     except KeyboardInterrupt:
         return 130
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
