@@ -244,15 +244,18 @@ class UnitSteps:
         self._emit(slot, "calibration", [{"which": "case", **back}])
 
     async def _off_loop(self, fn, *args):
-        """Seconds of numpy in the analysis worker (in a thread its GIL would starve the other units' links)."""
-        if self._pool is not None:
-            try:
-                return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
-            except BrokenProcessPool as exc:
-                log.warning("analysis worker unusable (%s); analysing in a thread", exc)
-                _discard_shared_pool(self._pool)
-                self._pool = None
-        return await asyncio.to_thread(fn, *args)
+        """Seconds of numpy in the analysis worker (in a thread its GIL would starve the other units' links).
+        Held like the judging's analysis: the host's computing takes no simulated time, or a simulated world
+        would run on meanwhile by the host's load (at load 10, up to 3 % of the cycle)."""
+        with hold(self.e.clock, max_wall_s=ANALYSIS_HOLD_WALL_S):
+            if self._pool is not None:
+                try:
+                    return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+                except BrokenProcessPool as exc:
+                    log.warning("analysis worker unusable (%s); analysing in a thread", exc)
+                    _discard_shared_pool(self._pool)
+                    self._pool = None
+            return await asyncio.to_thread(fn, *args)
 
     # ---- verification captures -----------------------------------------------------------------------
     async def verify_pose(self, step: VerifyPose) -> None:
