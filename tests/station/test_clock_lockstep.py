@@ -57,3 +57,20 @@ async def test_a_reader_on_a_wall_clock_is_paced_and_the_world_polls_for_it():
         waits, stats, _ = await stream(bay, lambda: clk.WallClock(5.0))
     assert all(s["paced_reads"] > 10 for s in stats), stats
     assert waits["polls"] > waits["passes"] // 10, waits
+
+
+async def test_the_hosts_computing_between_captures_takes_no_simulated_time(tmp_path):
+    """After pass 2 the station computes each unit's case-frame gravity matrix (in the analysis worker) and
+    writes it: requests and computing hold the world, so the unit's clock barely moves between its last
+    capture and the write, however slow the host. Were the computing not held, the world would run on at up to
+    `speed` times its wall time (at speed 20, 50 ms of it is 500 ticks) and the cycle would grow with the load."""
+    from station.results import Outcome
+    from tests.station.plate import run_sim_plate
+
+    result, _ = await run_sim_plate(tmp_path, 2, 20.0, seed=9127, ideal_fixture=True)
+    for slot in result.report.slots:
+        assert slot.outcome == Outcome.PASS, (slot.failure_code, slot.failure_message)
+        last_capture = max(w.last_tick for w in slot.windows if w.kind == "calibrate")
+        assert slot.cal_written_tick is not None
+        # the last samples' arrival (a few of the engine's 10 ms waits on the clock), nothing more
+        assert slot.cal_written_tick - last_capture <= 100, (slot.cal_written_tick, last_capture)
