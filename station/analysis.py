@@ -14,6 +14,7 @@ from station import calib
 from station.calib.accel import polar_tilt
 from station.engine.plan import Limit
 from station.protocol.messages import ACCEL_LSB_G, GYRO_LSB_DPS, TEMP_LSB_C, TEMP_OPEN_RAW, TICK_HZ, CalResult
+from station.recording.layout import UnitRecording, Window
 from station.results import Measurement, Outcome, Parameter, judge
 
 T_REF_C = 25.0
@@ -24,36 +25,6 @@ AGREE_PARAMS = (*(f"gyro.bias.{a}" for a in AXES2), *(f"gyro.scale.{a}" for a in
                 *(f"accel.bias.{a}" for a in AXES3), *(f"accel.scale.{a}" for a in AXES3), "accel.tilt")
 PARAM_UNITS = {"gyro.bias": "deg/s", "gyro.scale": "", "accel.bias": "g", "accel.scale": "", "accel.G": "",
                "accel.tilt": "deg"}  # "accel.G" also covers accel.G_case and accel.G_stored
-
-
-@dataclass
-class Window:
-    kind: str  # "calibrate" | "verify_pose" | "verify_turn"
-    first_tick: int
-    last_tick: int
-    phase: str | None = None
-    face: str | None = None
-    result: int | None = None
-    name: str | None = None
-    pose: tuple[float, float] | None = None  # gimbal encoder (outer, inner) deg, R = Rx(outer)·Ry(inner)
-    axis: str | None = None
-    degrees: float | None = None
-
-
-@dataclass
-class UnitRecording:
-    serial: str
-    samples: np.ndarray  # structured: "tick" + the RAW|CAL|EULER sample fields
-    windows: list[Window]
-    unit_cal: dict[str, list[float]]
-    stored_cal: dict[str, list[float]] | None
-    previous_cal: dict[str, list[float]] | None
-    link: dict
-    # a case-frame run: the fixture model (station.calib.fixture.FixtureModel's dict) and this unit's 0-based
-    # slot. The true orientations then come from the model: pass 2's targets and verification's expectations.
-    fixture: dict | None = None
-    slot: int | None = None
-    written_cal: dict[str, list[float]] | None = None  # the case-frame set the host wrote (what SAVE stores)
 
 
 @dataclass

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from station.analysis import UnitAnalysis, analyze_unit
 from station.engine.plan import Limit
-from station.mcap_reader import RESULT, read_run, recorded, unit_recordings
+from station.recording.reader import RESULT, read_run, recorded, unit_recordings
 from station.results import Outcome
 
 # Recomputation is the same code on the same (losslessly recorded) numbers: anything above float noise

@@ -20,7 +20,7 @@ from station.engine.documents import DocumentBus
 from station.engine.plan import Plan, resolve_settles
 from station.engine.runner import Engine, RunReport, StationInfo
 from station.engine.slots import UnitSlot
-from station.mcap_recorder import McapRecorder
+from station.recording.writer import McapRecorder
 
 log = logging.getLogger(__name__)
 

@@ -1,76 +1,27 @@
 """Plot data for one unit of a run, from its MCAP recording (what the station really captured, not what the
 records say it computed): the accelerometer's mean on each calibration face, the gyro integrated over each
 calibration turn and over the verification turn, the verification errors per pose, and a thinned roll/pitch
-trace. The layout is docs/recordings.md's. The file is read here with the mcap stream reader rather than with
-station.mcap_reader, which pulls in the engine (the import contract keeps web off it); only this unit's topics
-are decoded, and a recording cut short still plots up to its last complete chunk."""
+trace. The file is read with station.recording's reader (the layout of docs/recordings.md), decoding only this
+unit's topics; a recording cut short still plots up to its last complete chunk."""
 
 from __future__ import annotations
 
-import base64
-import json
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from mcap.records import Channel, Message
-from mcap.stream_reader import StreamReader
 
-from station.protocol.messages import ACCEL_LSB_G, GYRO_LSB_DPS, TICK_HZ
+from station.protocol.messages import TICK_HZ
+from station.recording.layout import MEASUREMENTS, PLOT, RAW_SCALE, SAMPLES, WINDOWS, unit_stream
+from station.recording.reader import read_run
 
 TRACE_POINTS = 1500
 CURVE_POINTS = 300
 FACE_PHASES = ("face-pass1", "face-pass2")
 TURN_PHASES = {"turn-x": "x", "turn-y": "y"}
-# topics under /unit/<serial>/ (docs/recordings.md)
-SAMPLES, SAMPLES_BLOCK, PLOT, WINDOWS, MEASUREMENTS = "samples", "samples_block", "plot", "windows", "measurements"
-BLOCK_ENCODING = "base64-le"
-
-
-@dataclass
-class _Unit:
-    topics: dict[str, list[dict]] = field(default_factory=dict)  # per-event topics: the events
-    samples: dict[str, list] = field(default_factory=dict)  # columns
-    truncated: bool = False
-    error: str | None = None
-
-    def columns(self, name: str) -> dict[str, list]:
-        ev = self.topics.get(name, [])
-        keys: dict[str, None] = {}
-        for e in ev:
-            keys.update(dict.fromkeys(e))
-        return {k: [e.get(k) for e in ev] for k in keys}
-
-
-def _block(obj: dict) -> dict[str, list]:
-    if obj.get("encoding") == BLOCK_ENCODING:
-        return {k: np.frombuffer(base64.b64decode(obj[k]), dtype=dt).tolist() for k, dt in obj["dtypes"].items()}
-    return {k: v for k, v in obj.items() if isinstance(v, list)}
-
-
-def read_unit(path: str | Path, serial: str) -> _Unit:
-    base = f"/unit/{serial}/"
-    wanted = {base + t: t for t in (SAMPLES, SAMPLES_BLOCK, PLOT, WINDOWS, MEASUREMENTS)}
-    u, channels = _Unit(), {}
-    with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f, record_size_limit=1 << 30).records:
-                if isinstance(rec, Channel) and rec.topic in wanted:
-                    channels[rec.id] = wanted[rec.topic]
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    what, obj = channels[rec.channel_id], json.loads(rec.data)
-                    if what == SAMPLES_BLOCK:
-                        for k, v in _block(obj).items():
-                            u.samples.setdefault(k, []).extend(v)
-                    else:
-                        u.topics.setdefault(what, []).append(obj)
-        except Exception as exc:  # an unfinished file ends mid-record: keep what was read
-            u.truncated, u.error = True, f"{type(exc).__name__}: {exc}"
-    if not u.samples:
-        u.samples = u.columns(SAMPLES)
-    return u
 
 
 def _thin(n: int, most: int) -> np.ndarray:
@@ -98,8 +49,8 @@ def _num(x) -> float | None:
 
 
 def unit_plots(path: str | Path, serial: str) -> dict:
-    run = read_unit(path, serial)
-    cols = run.samples
+    run = read_run(path, unit=serial)
+    cols = run.topics.get(unit_stream(serial, SAMPLES), {})
     out: dict = {"serial": serial, "truncated": run.truncated, "error": run.error, "samples": 0,
                  "faces": [], "turns": [], "verify_turns": [], "verify": [], "trace": {"t": [], "roll": [],
                                                                                         "pitch": []}}
@@ -110,8 +61,8 @@ def unit_plots(path: str | Path, serial: str) -> dict:
     order = np.argsort(tick, kind="stable")
     tick = tick[order]
     t = tick / TICK_HZ
-    acc = np.stack([_col(cols, f"a{a}_raw")[order] for a in "xyz"], axis=-1) * ACCEL_LSB_G
-    gyro = np.stack([_col(cols, f"g{a}_raw")[order] for a in "xy"], axis=-1) * GYRO_LSB_DPS
+    acc = np.stack([_col(cols, f"a{a}_raw")[order] * RAW_SCALE[f"a{a}_raw"] for a in "xyz"], axis=-1)
+    gyro = np.stack([_col(cols, f"g{a}_raw")[order] * RAW_SCALE[f"g{a}_raw"] for a in "xy"], axis=-1)
     gcal = np.stack([_col(cols, f"g{a}")[order] for a in "xy"], axis=-1)
     out["samples"] = len(tick)
 
@@ -119,7 +70,7 @@ def unit_plots(path: str | Path, serial: str) -> dict:
         return (tick >= first) & (tick <= last)
 
     # in the order the unit captured them (the turns' integration ranges depend on the window before)
-    windows = sorted(run.topics.get(WINDOWS, []), key=lambda w: int(w["first_tick"]))
+    windows = sorted(run.events(unit_stream(serial, WINDOWS)), key=lambda w: int(w["first_tick"]))
     prev = None
     for w in windows:
         first, last = int(w["first_tick"]), int(w["last_tick"])
@@ -152,8 +103,8 @@ def unit_plots(path: str | Path, serial: str) -> dict:
                 out["verify_turns"].append({
                     "name": w.get("name"), "axis": w.get("axis"), "degrees": w.get("degrees"),
                     "integral_deg": _num(angle[-1]), "curve": _curve(t[m], angle)})
-    out["verify"] = _verify(run.topics.get(MEASUREMENTS, []), windows)
-    plot = run.columns(PLOT) or cols
+    out["verify"] = _verify(run.events(unit_stream(serial, MEASUREMENTS)), windows)
+    plot = run.topics.get(unit_stream(serial, PLOT)) or cols
     pt = np.array(plot.get("tick", []), dtype=float) / TICK_HZ
     keep = _thin(len(pt), TRACE_POINTS)
     out["trace"] = {"t": (pt[keep] - (pt[0] if len(pt) else 0)).round(3).tolist(),
@@ -175,23 +126,24 @@ def _verify(events: list[dict], windows: list[dict]) -> list[dict]:
     return list(rows.values())
 
 
-class PlotCache:
-    """Recordings do not change once written, so the plot data of a few recent ones is kept, keyed by the
-    file's resolved path, size and modification time: a file replaced on disk is read again."""
+class RecordingCache:
+    """Recordings do not change once written, so what `make(path, serial)` gives for a few recent ones is kept,
+    keyed by the file's resolved path, size and modification time: a file replaced on disk is read again."""
 
-    def __init__(self, size: int = 8) -> None:
+    def __init__(self, make: Callable[[Path, str], Any], size: int = 8) -> None:
+        self.make = make
         self.size = size
         self._d: OrderedDict = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, path: Path, serial: str) -> dict:
+    def get(self, path: Path, serial: str) -> Any:
         st = path.stat()
         key = (str(path), st.st_size, st.st_mtime_ns, serial)
         with self._lock:
             if key in self._d:
                 self._d.move_to_end(key)
                 return self._d[key]
-        data = unit_plots(path, serial)
+        data = self.make(path, serial)
         with self._lock:
             self._d[key] = data
             while len(self._d) > self.size:

@@ -33,6 +33,7 @@ from station.engine.plan import (
 from station.engine.slots import UnitSlot
 from station.engine.state import RunState, StateMachine
 from station.engine.unit_steps import UnitSteps
+from station.recording import layout
 from station.results import Outcome
 
 log = logging.getLogger(__name__)
@@ -325,17 +326,8 @@ class Engine:
             [{"slot": s.slot, "serial": s.expected_serial, "port": s.port} for s in self.slots],
             None if (fx := getattr(self, "fixture", None)) is None else
             {"model": fx.model, "version": fx.version, "source": fx.source}))
-        from station.mcap_recorder import IO, IO_KEYS
-
-        self.bus.emit(docs.Descriptor(IO, IO, IO_KEYS, source="unit drivers"))
-        for name, keys in (("engine", {"state": {"dtype": "string"}, "event": {"dtype": "string"},
-                                       "step": {"dtype": "integer"}}),
-                           ("steps", {"index": {"dtype": "integer"}, "kind": {"dtype": "string"},
-                                      "label": {"dtype": "string"}, "phase": {"dtype": "string"}}),
-                           ("gimbal", {k: {"dtype": "number", "unit": "deg"} for k in
-                                       ("outer", "inner", "outer_target", "inner_target")} |
-                            {"outer_status": {"dtype": "integer"}, "inner_status": {"dtype": "integer"}})):
-            self.bus.emit(docs.Descriptor(name, name, keys, source="engine"))
+        for name, keys in layout.PLATE_TOPICS.items():  # io, engine, steps, gimbal
+            self.bus.emit(docs.Descriptor(name, name, keys, source="unit drivers" if name == layout.IO else "engine"))
 
     def _emit_step(self, index: int, step, phase: str) -> None:
         label = getattr(step, "label", "") or type(step).__name__

@@ -15,7 +15,6 @@ from concurrent.futures.process import BrokenProcessPool
 import numpy as np
 
 from station import analysis
-from station import mcap_recorder as layout
 from station.analysis import FACE_PHASES
 from station.clock import deadline_passed, hold
 from station.devices.gimbal_profile import GimbalLatched
@@ -27,6 +26,7 @@ from station.engine.plan import FILTER_SETTLE_S, Calibrate, VerifyPose, VerifyTu
 from station.engine.slots import UnitSlot
 from station.engine.worker_init import worker_init
 from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
+from station.recording import layout
 from station.results import Outcome, Parameter, first_failure, judge
 
 log = logging.getLogger(__name__)
@@ -530,7 +530,7 @@ def _warm_up() -> None:
 
 
 def link_summary(drv) -> dict:
-    """The link's health in the recording's terms (mcap_recorder.LINK_KEYS)."""
+    """The link's health in the recording's terms (layout.LINK_KEYS)."""
     st = drv.link_stats()
     return {"frames": st["frames"], "crc_errors": st["crc_errors"], "gaps": st["sample_gaps"],
             "expected": st["records"] + st["sample_gaps"]}

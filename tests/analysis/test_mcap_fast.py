@@ -10,8 +10,9 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from station.mcap_fast import add_messages
-from station.mcap_recorder import BLOCK_ENCODING, McapRecorder
+from station.recording.fast import add_messages
+from station.recording.layout import BLOCK_ENCODING
+from station.recording.writer import McapRecorder
 
 
 def _file(bulk: bool) -> bytes:

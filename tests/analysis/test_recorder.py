@@ -16,8 +16,7 @@ from station.analysis import analyze_unit
 from station.analyze_cmd import analyze_command
 from station.engine.documents import Descriptor, DocumentBus, EventPage, Start, Stop, new_uid
 from station.engine.plan import Limit
-from station.mcap_reader import read_run, recorded, unit_recordings
-from station.mcap_recorder import (
+from station.recording.layout import (
     GIMBAL,
     GIMBAL_KEYS,
     MEASUREMENT_KEYS,
@@ -28,11 +27,11 @@ from station.mcap_recorder import (
     RESULT_KEYS,
     STEP_KEYS,
     STEPS,
-    McapRecorder,
-    documents_for_recording,
-    page,
     unit_stream,
 )
+from station.recording.reader import read_run, recorded, unit_recordings
+from station.recording.writer import McapRecorder
+from tests.analysis.recording_docs import documents_for_recording, page
 
 LIMITS = {"gyro.bias.x": Limit(-10, 10, "deg/s"), "gyro.bias.y": Limit(-10, 10, "deg/s"),
           "tilt.stability": Limit(None, 0.5, "deg"), "noise.accel": Limit(None, 600, "ug/sqrtHz")}
@@ -48,11 +47,10 @@ def run_documents(recs, limits=LIMITS):
     steps = Descriptor(new_uid(), STEPS, STEP_KEYS)
     gimbal = Descriptor(new_uid(), GIMBAL, GIMBAL_KEYS)
     docs += [steps, page(steps, [0.0, 2.0], [
-        {"index": 0, "kind": "Calibrate", "label": "gyro bias", "phase": "begin", "predicted_s": 2.0},
-        {"index": 0, "kind": "Calibrate", "label": "gyro bias", "phase": "end", "predicted_s": None}])]
-    docs += [gimbal, page(gimbal, [0.1], [{"t": 0.1, "outer_target": 0.0, "inner_target": 0.0, "outer": 0.0,
-                                           "inner": 0.0, "outer_velocity": 0.0, "inner_velocity": 0.0,
-                                           "status": "ready"}])]
+        {"index": 0, "kind": "Calibrate", "label": "gyro bias", "phase": "begin"},
+        {"index": 0, "kind": "Calibrate", "label": "gyro bias", "phase": "end"}])]
+    docs += [gimbal, page(gimbal, [0.1], [{"outer_target": 0.0, "inner_target": 0.0, "outer": 0.0, "inner": 0.0,
+                                           "outer_status": 0x37, "inner_status": 0x37}])]
     results = {}
     for r in recs:
         docs += documents_for_recording(r)
@@ -132,7 +130,7 @@ def test_documents_round_trip_through_mcap(mcap_file, block_file, blocks):
         assert a.windows == b.windows and a.link == b.link
         assert (a.unit_cal, a.stored_cal, a.previous_cal) == (b.unit_cal, b.stored_cal, b.previous_cal)
     assert len(recorded(run, recs[0].serial)) == len(analyze_unit(recs[0], LIMITS).parameters)
-    assert run.events("steps")[1]["phase"] == "end" and run.events("gimbal")[0]["status"] == "ready"
+    assert run.events("steps")[1]["phase"] == "end" and run.events("gimbal")[0]["outer_status"] == 0x37
 
 
 def test_per_sample_messages_plot_by_path(mcap_file):

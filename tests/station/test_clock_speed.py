@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from station.mcap_reader import read_run, unit_recordings
 from station.protocol.messages import TICK_HZ
 from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
+from station.recording.reader import read_run, unit_recordings
 from station.results import Outcome
 from tests.station.plate import STANDARD, ideal_model_file, run_sim_plate
 from tests.station.test_cli import station

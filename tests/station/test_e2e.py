@@ -8,7 +8,7 @@ import pytest
 from db.store import RecordStore
 from fixtures.unit.calset import CalSet
 from station.analyze_cmd import analyze_command
-from station.mcap_reader import read_run
+from station.recording.reader import read_run
 from station.results import Outcome
 from tests.station.plate import at_step, run_sim_plate
 

@@ -23,8 +23,8 @@ from station.analyze_cmd import analyze_command
 from station.devices.port_lock import PortLock
 from station.engine.runner import StationInfo
 from station.fixture_use import FixtureUse
-from station.mcap_reader import read_run
 from station.recipes.compiler import compile_recipe
+from station.recording.reader import read_run
 from station.results import Outcome
 from station.runs import BayEndpoints, run_plate
 from tests.station.plate import STANDARD, at_step, ideal_model_file, run_sim_plate

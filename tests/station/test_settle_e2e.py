@@ -8,9 +8,9 @@ from __future__ import annotations
 from fixtures.bay import BaySettings, SimBay
 from station.engine.runner import StationInfo
 from station.fixture_use import from_sim_truth
-from station.mcap_reader import read_run, unit_recording
 from station.protocol.messages import CalResult
 from station.recipes.compiler import compile_recipe
+from station.recording.reader import read_run, unit_recording
 from station.runs import BayEndpoints, run_plate
 from tests.station.plate import STANDARD
 

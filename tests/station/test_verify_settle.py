@@ -14,9 +14,9 @@ from fixtures.bay import BaySettings, SimBay
 from station import calib
 from station.engine.runner import StationInfo
 from station.fixture_use import FixtureUse
-from station.mcap_reader import read_run, unit_recording
 from station.protocol.messages import TICK_HZ
 from station.recipes.compiler import compile_recipe
+from station.recording.reader import read_run, unit_recording
 from station.runs import BayEndpoints, run_plate
 from tests.station.plate import STANDARD
 

@@ -21,7 +21,7 @@ from db import queries as q
 from db import web_queries as wq
 from db.models import RunOutcome
 from web.permissions import allowed
-from web.plots import PlotCache
+from web.plots import RecordingCache, unit_plots
 from web.security import Principal, require
 
 Reader = Annotated[Principal, require("records.read")]
@@ -35,7 +35,7 @@ SerialPrefix = Annotated[str | None, Query(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{
 Name64 = Annotated[str | None, Query(min_length=1, max_length=64)]
 Since = Annotated[datetime | None, Query(description="started at or after (ISO 8601; no zone means UTC)")]
 Until = Annotated[datetime | None, Query(description="started before (ISO 8601; no zone means UTC)")]
-_PLOTS = PlotCache()
+_PLOTS = RecordingCache(unit_plots)
 _404 = {404: {"description": "not found (the detail says what)"}}
 
 

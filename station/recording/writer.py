@@ -1,13 +1,15 @@
 """One MCAP file per run, written from the document stream: each descriptor becomes a JSON-schema channel,
 each event one JSON message, so Foxglove plots any field by message path (`/unit/<serial>/samples.ax`).
+The layout (topics, data keys) is station.recording.layout's. See docs/recordings.md.
 
-The recording's layout (topics and their data keys) is defined here, so the engine that emits the documents
-and the reader that rebuilds a unit's recording share one definition. See docs/recordings.md."""
+The documents (station.engine.documents) are taken by their shape, not their class, so the recording
+imports nothing of the engine."""
 
 from __future__ import annotations
 
 import asyncio
 import binascii
+import dataclasses
 import hashlib
 import json
 import logging
@@ -15,94 +17,43 @@ import math
 import queue
 import threading
 import time
-from dataclasses import asdict
+from collections.abc import AsyncIterable, Sequence
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from station.engine.documents import Descriptor, Document, EventPage, Start, Stop, Subscription, new_uid
-from station.mcap_fast import add_messages
-from station.protocol.messages import CAL_FIELDS, TICK_HZ, Content, sample_dtype
+from station.recording.fast import add_messages
+from station.recording.layout import BLOCK_ENCODING, PLOT, RUN_METADATA, RUN_START, RUN_STOP, SAMPLES, SAMPLES_BLOCK
 
 log = logging.getLogger(__name__)
 
-# ---- the layout ----------------------------------------------------------------------------------------
-SAMPLES, WINDOWS, CALIBRATION, LINK = "samples", "windows", "calibration", "link"
-PARAMETERS, MEASUREMENTS, RESULT = "parameters", "measurements", "result"
-GIMBAL, STEPS, IO = "gimbal", "steps", "io"
-RUN_START, RUN_STOP, RUN_METADATA = "/run/start", "/run/stop", "run"
-SAMPLES_BLOCK = "samples_block"  # the block mode's topic: one message per page, columns as arrays
-BLOCK_ENCODING = "base64-le"  # how block mode writes its columns
-PLOT = "plot"  # block mode: every n-th sample as its own message, so Foxglove plots it against time
+
+# the documents' shapes (read-only, as the engine's frozen dataclasses are)
+class Descriptor(Protocol):
+    @property
+    def uid(self) -> str: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def data_keys(self) -> dict[str, dict]: ...
 
 
-def unit_stream(serial: str, what: str) -> str:
-    """Descriptor name of one unit's stream, e.g. unit/NTA0010001/samples (its topic adds a leading /)."""
-    return f"unit/{serial}/{what}"
+class EventPage(Protocol):
+    @property
+    def descriptor(self) -> str: ...
+    @property
+    def time(self) -> Sequence[float]: ...
+    @property
+    def data(self) -> dict[str, Sequence[Any]]: ...
 
 
-def _k(dtype: str, unit: str = "", shape: list | None = None, numpy: str | None = None) -> dict:
-    # "numpy": the value's type on the wire; the recorder writes the shortest text that round-trips it
-    return {"dtype": dtype, "shape": shape or [], "unit": unit, **({"numpy": numpy} if numpy else {})}
+class Document(Protocol):
+    @property
+    def kind(self) -> str: ...  # "start" | "descriptor" | "event_page" | "stop"; start and stop are dataclasses
 
 
-_UNITS = {"ax": "g", "ay": "g", "az": "g", "gx": "deg/s", "gy": "deg/s", "roll": "deg", "pitch": "deg"}
-_SAMPLE = sample_dtype(Content.RAW | Content.CAL | Content.EULER)
-SAMPLE_KEYS = {"tick": _k("integer", "tick", numpy="<i8"), **{
-    n: _k("integer" if n.endswith("_raw") else "number", "counts" if n.endswith("_raw") else _UNITS[n],
-          numpy=_SAMPLE[n].str) for n in _SAMPLE.names}}
-WINDOW_KEYS = {"kind": _k("string"), "first_tick": _k("integer", "tick"), "last_tick": _k("integer", "tick"),
-               "phase": _k("string"), "face": _k("string"), "result": _k("integer"), "name": _k("string"),
-               "pose": _k("array", "deg", [2]), "axis": _k("string"), "degrees": _k("number", "deg")}
-CALIBRATION_KEYS = {"which": _k("string"), **{name: _k("array", "", [n]) for name, n in CAL_FIELDS}}
-LINK_KEYS = {"frames": _k("integer"), "crc_errors": _k("integer"), "gaps": _k("integer", "ticks"),
-             "expected": _k("integer", "ticks")}
-PARAMETER_KEYS = {"name": _k("string"), "source": _k("string"), "value": _k("number"), "sigma": _k("number"),
-                  "unit": _k("string")}
-MEASUREMENT_KEYS = {"name": _k("string"), "value": _k("number"), "unit": _k("string"), "low": _k("number"),
-                    "high": _k("number"), "outcome": _k("string")}
-RESULT_KEYS = {"outcome": _k("string"), "failure_code": _k("string"), "failure_message": _k("string")}
-GIMBAL_KEYS = {"t": _k("number", "s"), "outer_target": _k("number", "deg"), "inner_target": _k("number", "deg"),
-               "outer": _k("number", "deg"), "inner": _k("number", "deg"), "outer_velocity": _k("number", "deg/s"),
-               "inner_velocity": _k("number", "deg/s"), "status": _k("string")}
-STEP_KEYS = {"index": _k("integer"), "kind": _k("string"), "label": _k("string"), "phase": _k("string"),
-             "predicted_s": _k("number", "s")}
-IO_KEYS = {"serial": _k("string"), "direction": _k("string"), "frame": _k("string"), "seq": _k("integer"),
-           "payload": _k("string", "hex")}
-UNIT_TOPICS = {SAMPLES: SAMPLE_KEYS, WINDOWS: WINDOW_KEYS, CALIBRATION: CALIBRATION_KEYS, LINK: LINK_KEYS,
-               PARAMETERS: PARAMETER_KEYS, MEASUREMENTS: MEASUREMENT_KEYS, RESULT: RESULT_KEYS}
-
-
-def page(descriptor: Descriptor, times: list[float], rows: list[dict]) -> EventPage:
-    return EventPage(descriptor.uid, list(times), {k: [r.get(k) for r in rows] for k in descriptor.data_keys})
-
-
-def documents_for_recording(rec, t0: float = 0.0) -> list[Descriptor | EventPage]:
-    """The documents of one UnitRecording (station.analysis), as the engine emits them; event times are the
-    unit's tick times minus t0 (the run's start on the unit's clock)."""
-    out: list[Descriptor | EventPage] = []
-
-    def emit(what: str, keys: dict, times: list[float], rows: list[dict]) -> None:
-        d = Descriptor(new_uid(), unit_stream(rec.serial, what), keys, source=rec.serial)
-        out.extend([d, page(d, times, rows)])
-
-    s = rec.samples
-    d = Descriptor(new_uid(), unit_stream(rec.serial, SAMPLES), SAMPLE_KEYS, source=rec.serial)
-    out += [d, EventPage(d.uid, (s["tick"] / TICK_HZ - t0).tolist(),
-                         {k: s[k].tolist() for k in SAMPLE_KEYS if k in s.dtype.names})]
-    emit(WINDOWS, WINDOW_KEYS, [w.first_tick / TICK_HZ - t0 for w in rec.windows],
-         [{**asdict(w), "pose": list(w.pose) if w.pose else None} for w in rec.windows])
-    cals = [(which, c) for which, c in (("previous", rec.previous_cal), ("unit", rec.unit_cal),
-                                        ("stored", rec.stored_cal)) if c is not None]
-    end = float(s["tick"][-1] / TICK_HZ - t0) if len(s) else 0.0
-    emit(CALIBRATION, CALIBRATION_KEYS, [end] * len(cals),
-         [{"which": w, **{k: list(map(float, c[k])) for k, _ in CAL_FIELDS}} for w, c in cals])
-    emit(LINK, LINK_KEYS, [end], [dict(rec.link)])
-    return out
-
-
-# ---- the writer --------------------------------------------------------------------------------------------
 _JSON_TYPES = {"number": "number", "integer": "integer", "string": "string", "boolean": "boolean",
                "array": "array", "object": "object"}
 
@@ -157,7 +108,7 @@ class McapRecorder:
         return self.error is not None
 
     # -- entry points --
-    async def run(self, subscription: Subscription) -> None:
+    async def run(self, subscription: AsyncIterable[Document]) -> None:
         q: queue.SimpleQueue = queue.SimpleQueue()
         worker = threading.Thread(target=self._drain, args=(q,), name=f"mcap:{self.path.name}", daemon=True)
         worker.start()
@@ -212,7 +163,7 @@ class McapRecorder:
         self._w.add_message(self._channel(topic, schema), t_ns, data, t_ns)
         self.messages += 1
 
-    def _on_start(self, doc: Start) -> None:
+    def _on_start(self, doc: Any) -> None:
         self._t0_ns = int(doc.time * 1e9)
         r = doc.recipe or {}
         meta = {"run_uid": doc.run_uid, "time": repr(doc.time), "station": doc.station, "bay": doc.bay,
@@ -221,11 +172,11 @@ class McapRecorder:
                 "software_version": doc.software_version, "fixture_id": doc.fixture_id,
                 "serials": ",".join(str(u.get("serial", "")) for u in doc.units), "units": json.dumps(doc.units)}
         self._w.add_metadata(RUN_METADATA, meta)
-        self._json(RUN_START, self._t0_ns, asdict(doc))
+        self._json(RUN_START, self._t0_ns, dataclasses.asdict(doc))
 
-    def _on_stop(self, doc: Stop) -> None:
+    def _on_stop(self, doc: Any) -> None:
         # logged at the run's end on the run's clock, like every event (doc.time, the wall clock, is in it)
-        self._json(RUN_STOP, max(self._t0_ns, self._end_ns), asdict(doc))
+        self._json(RUN_STOP, max(self._t0_ns, self._end_ns), dataclasses.asdict(doc))
         self._w.flush()
 
     def _on_descriptor(self, d: Descriptor) -> None:
@@ -267,7 +218,7 @@ class McapRecorder:
             if cols is not None and p.descriptor in self._plots:
                 self._plot(p.descriptor, ns, times, cols)
             return
-        if cols is not None:
+        if cols is not None and how is not None:
             tmpl = how % tuple(_fmt(c) for c in cols)
             rows = zip(times.tolist(), *(c.tolist() for c in cols), strict=True)
             add_messages(self._w, cid, ns, [(tmpl % row).encode() for row in rows])
@@ -277,7 +228,6 @@ class McapRecorder:
                 obj = {"t": float(times[i]), **{k: c[i] for k, c in zip(keys, slow, strict=True)}}
                 add(cid, t_ns, json.dumps(_plain(obj), default=str, allow_nan=False).encode(), t_ns)
         self.messages += n
-
 
     def _block_json(self, keys: tuple[str, ...], arrays: tuple[np.ndarray, ...]) -> bytes:
         """json.dumps({"encoding", "dtypes", key: base64 of the column, ...}), the same bytes, assembled from a

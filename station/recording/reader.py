@@ -1,6 +1,7 @@
 """Read a run's MCAP back: metadata, start/stop, every topic's events as columns, and each unit's
 UnitRecording. Uses the stream reader (records in file order), so a file whose writer never finished reads up
-to its last complete chunk; `truncated` says so."""
+to its last complete chunk; `truncated` says so. The one reader of recordings: `station analyze`, the engine's
+tests and the dashboard's plots all read through it."""
 
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ import numpy as np
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from station.analysis import UnitRecording, Window
-from station.mcap_recorder import (
+from station.protocol.messages import CAL_FIELDS
+from station.recording.layout import (
     BLOCK_ENCODING,
     CALIBRATION,
     LINK,
@@ -24,16 +25,16 @@ from station.mcap_recorder import (
     RESULT,
     RUN_START,
     RUN_STOP,
-    SAMPLE_KEYS,
+    SAMPLE_DTYPES,
     SAMPLES,
     SAMPLES_BLOCK,
     WINDOWS,
+    UnitRecording,
+    Window,
+    unit_of,
 )
-from station.protocol.messages import CAL_FIELDS, Content, sample_dtype
 
 log = logging.getLogger(__name__)
-_SAMPLE_DTYPE = {"tick": np.dtype(np.int64), **{n: sample_dtype(Content.RAW | Content.CAL | Content.EULER)[n]
-                                                for n in SAMPLE_KEYS if n != "tick"}}
 
 
 @dataclass
@@ -57,9 +58,9 @@ class RunRecording:
     def serials(self) -> list[str]:
         out = []
         for topic in self.topics:
-            parts = topic.strip("/").split("/")
-            if len(parts) == 3 and parts[0] == "unit" and parts[2] in (SAMPLES, SAMPLES_BLOCK):
-                out.append(parts[1])
+            serial = unit_of(topic)
+            if serial is not None and topic.rsplit("/", 1)[-1] in (SAMPLES, SAMPLES_BLOCK):
+                out.append(serial)
         return sorted(set(out))
 
 
@@ -81,9 +82,12 @@ def _columns(items: list[tuple[bool, dict]]) -> dict[str, list]:
     return cols
 
 
-def read_run(path: str | Path) -> RunRecording:
+def read_run(path: str | Path, unit: str | None = None) -> RunRecording:
+    """The whole run, or with `unit` only that unit's topics besides the start and stop: a plate's file holds
+    eight units, and decoding JSON is most of a read's cost."""
     run = RunRecording(Path(path))
     channels: dict[int, Channel] = {}
+    wanted: dict[int, bool] = {}
     schemas: dict[int, Schema] = {}
     items: dict[str, list[tuple[bool, dict]]] = {}
     with open(path, "rb") as f:
@@ -93,11 +97,12 @@ def read_run(path: str | Path) -> RunRecording:
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
                     channels[rec.id] = rec
+                    wanted[rec.id] = unit is None or rec.topic in (RUN_START, RUN_STOP) or unit_of(rec.topic) == unit
                     if rec.schema_id in schemas:
                         run.schemas[rec.topic] = json.loads(schemas[rec.schema_id].data or b"{}")
                 elif isinstance(rec, Metadata):
                     run.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Message):
+                elif isinstance(rec, Message) and wanted[rec.channel_id]:
                     _message(run, channels[rec.channel_id], rec, items)
         except Exception as exc:  # an unfinished file ends mid-record: keep what was read
             run.truncated, run.error = True, f"{type(exc).__name__}: {exc}"
@@ -126,11 +131,11 @@ def _message(run: RunRecording, ch: Channel, msg: Message, items: dict) -> None:
 
 
 def _samples(cols: dict[str, list]) -> np.ndarray:
-    names = [n for n in _SAMPLE_DTYPE if n in cols]
-    arr = np.zeros(len(cols.get("tick", [])), dtype=[(n, _SAMPLE_DTYPE[n]) for n in names])
+    names = [n for n in SAMPLE_DTYPES if n in cols]
+    arr = np.zeros(len(cols.get("tick", [])), dtype=[(n, SAMPLE_DTYPES[n]) for n in names])
     for n in names:
         col = cols[n]
-        if _SAMPLE_DTYPE[n].kind == "f":
+        if SAMPLE_DTYPES[n].kind == "f":
             arr[n] = np.array([np.nan if v is None else v for v in col], dtype=float)
         else:
             arr[n] = np.array([0 if v is None else v for v in col], dtype=np.int64)
