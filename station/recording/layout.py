@@ -58,7 +58,8 @@ PARAMETER_KEYS = {"name": _k("string"), "source": _k("string"), "value": _k("num
                   "unit": _k("string")}
 MEASUREMENT_KEYS = {"name": _k("string"), "value": _k("number"), "unit": _k("string"), "low": _k("number"),
                     "high": _k("number"), "outcome": _k("string")}
-RESULT_KEYS = {"outcome": _k("string"), "failure_code": _k("string"), "failure_message": _k("string")}
+RESULT_KEYS = {"outcome": _k("string"), "failure_code": _k("string"), "failure_message": _k("string"),
+               "slot": _k("integer")}  # 0-based: what names a slot with no scanned serial
 IO_KEYS = {"serial": _k("string"), "direction": _k("string"), "frame": _k("string"), "seq": _k("integer"),
            "payload": _k("string", "hex")}
 UNIT_TOPICS = {SAMPLES: SAMPLE_KEYS, WINDOWS: WINDOW_KEYS, CALIBRATION: CALIBRATION_KEYS, LINK: LINK_KEYS,

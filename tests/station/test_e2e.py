@@ -8,6 +8,7 @@ import pytest
 from db.store import RecordStore
 from fixtures.unit.calset import CalSet
 from station.analyze_cmd import analyze_command
+from station.recording.layout import PLATE_TOPICS, UNIT_TOPICS
 from station.recording.reader import read_run
 from station.results import Outcome
 from tests.station.plate import at_step, run_sim_plate
@@ -31,9 +32,35 @@ def same_cal(a: CalSet, b: CalSet) -> bool:
     return a.same_as(b)
 
 
+def layout_watch(found: dict):
+    """An observer: each descriptor's name -> (its keys are the layout's, the event keys it was not declared
+    with). The recorder writes only declared keys, so an undeclared one would be lost from the recording."""
+
+    def start(bus) -> asyncio.Task:
+        sub = bus.subscribe("layout-watch")
+
+        async def watch():
+            described = {}
+            async for doc in sub:
+                if doc.kind == "descriptor":
+                    name = doc.name.split("/")[-1] if doc.name.startswith("unit/") else doc.name
+                    expected = UNIT_TOPICS.get(name) if doc.name.startswith("unit/") else PLATE_TOPICS.get(name)
+                    described[doc.uid] = doc
+                    found[doc.name] = [doc.data_keys == expected, set()]
+                elif doc.kind == "event_page":
+                    d = described[doc.descriptor]
+                    found[d.name][1] |= set(doc.data) - set(d.data_keys)
+
+        return asyncio.create_task(watch())
+
+    return start
+
+
 async def test_plate_of_eight_good_units_all_pass(tmp_path):
     store = RecordStore(f"sqlite:///{tmp_path}/records.sqlite")
-    result, bay = await run_sim_plate(tmp_path, units=8, speed=10, seed=3, writer=store)
+    layout: dict = {}
+    result, bay = await run_sim_plate(tmp_path, units=8, speed=10, seed=3, writer=store,
+                                      observers=[layout_watch(layout)])
     assert outcomes(result) == [(Outcome.PASS, None)] * 8, [s.failure_message for s in result.report.slots]
     assert result.report.exit_status == "success"
     # the default fixture is realistic (drawn from the seed: sim-3); with no model yet it was characterised
@@ -61,6 +88,11 @@ async def test_plate_of_eight_good_units_all_pass(tmp_path):
     sent = [f for f, d in zip(io["frame"], io["direction"], strict=True) if d == "tx"]
     assert sent.count("CALIBRATE") >= 8 * 16
     assert analyze_command(str(result.mcap_path), json_out=True) == 0
+    # every stream the engine emits is the layout's, and no event carries a key its descriptor lacks
+    assert {"io", "engine", "steps", "gimbal"} <= set(layout) and len(layout) == 4 + 8 * len(UNIT_TOPICS)
+    assert {n: v for n, v in layout.items() if v != [True, set()]} == {}
+    for slot in result.report.slots:  # the result names the slot (the reader's fallback for an unscanned one)
+        assert [e["slot"] for e in run.events(f"unit/{slot.name}/result")] == [slot.slot]
 
 
 @pytest.mark.parametrize(("defect", "codes"), [
