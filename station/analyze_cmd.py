@@ -15,6 +15,7 @@ from pathlib import Path
 
 from station.analysis import UnitAnalysis, analyze_unit
 from station.engine.plan import Limit
+from station.recording.layout import CUT_METADATA
 from station.recording.reader import RESULT, read_run, recorded, unit_recordings
 from station.results import Outcome
 
@@ -105,7 +106,10 @@ def analyze_command(path: str | Path, json_out: bool = False, limits: dict[str, 
                       "reproduce": compare_parameters(a, recorded(run, rec.serial)),
                       "samples": len(rec.samples), "analysis": a})
     seen = {u["serial"] for u in units}
+    only = run.metadata.get(CUT_METADATA, {}).get("serial")  # a unit's cut holds no other unit's data
     for serial in _unanalysed(run, seen):  # e.g. failed preflight: a result, no samples
+        if only is not None and serial != only:
+            continue
         res = recorded(run, serial, RESULT)
         r = res[-1] if res else _stop_result(run, serial)
         units.append({"serial": serial, "outcome": "NOT ANALYSED", "recorded_outcome": r.get("outcome"),

@@ -31,6 +31,8 @@ def add_demo_parser(sub) -> None:
     d.add_argument("--ideal-fixture", action="store_true",
                    help="an ideal fixture (exact axes, a level base) instead of the realistic one, which the demo "
                         "characterises once at its first start")
+    d.add_argument("--keep-mb", type=float, default=200.0,
+                   help="the recordings' retention cap: the oldest are removed (audited) past this many MB")
     d.add_argument("--recipe", default=str(Path(__file__).resolve().parent.parent / "recipes/nt-ars-standard.toml"))
     d.set_defaults(func=demo_command)
 
@@ -77,6 +79,7 @@ async def run_demo(args, ready=None) -> int:
         BayConfig,
         DashboardSection,
         QueueSection,
+        RetentionSection,
         SimBayConfig,
         StationConfig,
         StationSection,
@@ -107,6 +110,8 @@ async def run_demo(args, ready=None) -> int:
                                shutdown_grace_s=0),
         dashboard=DashboardSection(url=url, token=station_token(store), heartbeat_s=1.0),
         queue=QueueSection(),
+        # a small cap, checked every minute: the demo records ~19 MB a bay-minute (docs/operations.md)
+        retention=RetentionSection(max_total_mb=args.keep_mb, interval_s=60.0),
         bay=[BayConfig(name="bay-1", sim=SimBayConfig(units=args.units, seed=7, defects={str(args.units): "noisy"},
                                                       ideal_fixture=args.ideal_fixture))])
     service = StationService(cfg, writer=store, sim_factory=start_sim_bay)

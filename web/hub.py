@@ -254,6 +254,7 @@ class LineHub:
                     "received_at": st["received"], "age_s": round(max(0.0, now - st["received"]), 3),
                     "station_time": r["time"], "heartbeat_s": r["heartbeat_s"],
                     "forward_pending": r["forward_pending"], "forward_error": r["forward_error"], "bays": bays,
+                    "recordings": r.get("recordings"),
                 })
             return {"version": self.version, "time": now, "offline_after_s": self.offline_after_s,
                     "stations": stations}

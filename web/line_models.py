@@ -82,6 +82,14 @@ class FinishedUnit(_Strict):
     operator_abort: bool = False  # ABORTED by a person: never re-queued by itself (a fault's ABORTED is)
 
 
+class RecordingsUse(_Strict):
+    """The disk use of the station's recordings and its retention policy (station/recording/retention.py)."""
+    files: int = Field(0, ge=0)
+    bytes: int = Field(0, ge=0)
+    max_age_days: float | None = None
+    max_total_mb: float | None = None
+
+
 class StationReport(_Strict):
     station: str = Name
     version: str = Field("", max_length=64)
@@ -92,6 +100,7 @@ class StationReport(_Strict):
     forward_pending: int = Field(0, ge=0)  # records waiting for the central store
     forward_error: str | None = Field(None, max_length=500)
     finished: list[FinishedUnit] = Field(default_factory=list, max_length=512)
+    recordings: RecordingsUse | None = None
 
 
 class Command(_Strict):

@@ -6,6 +6,7 @@ unit's topics; a recording cut short still plots up to its last complete chunk."
 
 from __future__ import annotations
 
+import io
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
@@ -15,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from station.protocol.messages import TICK_HZ
+from station.recording.cut import cut_unit
 from station.recording.layout import MEASUREMENTS, PLOT, RAW_SCALE, SAMPLES, WINDOWS, unit_stream
 from station.recording.reader import read_run
 
@@ -124,6 +126,13 @@ def _verify(events: list[dict], windows: list[dict]) -> list[dict]:
         row["errors"][parts[2]] = {"value": _num(e.get("value")), "unit": e.get("unit"), "low": e.get("low"),
                                    "high": e.get("high"), "outcome": e.get("outcome")}
     return list(rows.values())
+
+
+def unit_cut(path: str | Path, serial: str) -> bytes:
+    """The unit's own recording cut from its plate's file (station.recording.cut), as the download serves it."""
+    out = io.BytesIO()
+    cut_unit(path, serial, out)
+    return out.getvalue()
 
 
 class RecordingCache:

@@ -15,6 +15,7 @@ SAMPLES, WINDOWS, CALIBRATION, LINK = "samples", "windows", "calibration", "link
 PARAMETERS, MEASUREMENTS, RESULT = "parameters", "measurements", "result"
 ENGINE, GIMBAL, STEPS, IO = "engine", "gimbal", "steps", "io"
 RUN_START, RUN_STOP, RUN_METADATA = "/run/start", "/run/stop", "run"
+CUT_METADATA = "cut"  # a unit's cut of a plate's file (station/recording/cut.py): serial, source, source_sha256
 SAMPLES_BLOCK = "samples_block"  # the block mode's topic: one message per page, columns as arrays
 BLOCK_ENCODING = "base64-le"  # how block mode writes its columns
 PLOT = "plot"  # block mode: every n-th sample as its own message, so Foxglove plots it against time

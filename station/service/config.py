@@ -5,6 +5,8 @@
             allow_privileged_db (run even when the central login is a superuser or the tables' owner)
 [dashboard] url, token (or token_env / token_file), heartbeat_s
 [queue]     file (CSV of serial numbers), generate (the demo's endless feeder), idle_s
+[retention] max_age_days, max_total_mb (the recordings under data_dir/runs; oldest removed first, audited;
+            records are never removed), interval_s
 [[bay]]     name, plate_size, accepts_batch, and either sim = {units, seed, defects, fixture_seed,
             ideal_fixture} or gimbal + units;
             fixture_check (production needs a passing fixture check; default: on for hardware bays only),
@@ -113,10 +115,18 @@ class QueueSection(_Strict):
     idle_s: float = Field(0.0, ge=0.0)  # wall seconds a bay rests between queued plates
 
 
+class RetentionSection(_Strict):
+    """The recordings' retention policy (station/recording/retention.py); no key set: recordings are kept."""
+    max_age_days: float | None = Field(None, gt=0.0)
+    max_total_mb: float | None = Field(None, gt=0.0)
+    interval_s: float = Field(3600.0, ge=1.0, le=86400.0)  # wall seconds between applications
+
+
 class StationConfig(_Strict):
     station: StationSection
     dashboard: DashboardSection | None = None
     queue: QueueSection = Field(default_factory=QueueSection)
+    retention: RetentionSection = Field(default_factory=RetentionSection)
     bay: list[BayConfig] = Field(min_length=1, max_length=16)
 
     @model_validator(mode="after")

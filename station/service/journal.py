@@ -58,6 +58,14 @@ class Journal:
         if fd is not None:
             os.close(fd)  # closing drops the lock; the lock file stays (unlinking it would race a locker)
 
+    def entries(self) -> list[dict]:
+        """Every entry on disk, live or left over, without taking a lock (what retention must not remove)."""
+        out = []
+        for path in sorted(self.dir.glob("*.inflight.json")):
+            with contextlib.suppress(OSError, ValueError):
+                out.append(json.loads(path.read_text()))
+        return out
+
     def leftovers(self) -> list[dict]:
         """The entries of plates that no live process is running; their locks are held until `end`/`release`."""
         out = []

@@ -15,6 +15,7 @@ import time
 from station import __version__
 from station.recipes.compiler import compile_recipe
 from station.recipes.predict import predict
+from station.recording.retention import RetentionPolicy, apply_retention, disk_use
 from station.runs import BayEndpoints
 from station.service.bay import BayBusy, BayController, ServiceContext
 from station.service.config import StationConfig
@@ -37,9 +38,12 @@ class StationService:
         self.link: HttpLink | None = None
         self.queue = LocalQueue(cfg.queue.file, cfg.queue.generate, cfg.queue.generate_prefix, self.name)
         self.acks: list[dict] = []
+        self.ctx: ServiceContext | None = None  # set by start()
+        self._disk: tuple[float, dict] | None = None  # (when, the recordings' disk use)
         self.finished: list[dict] = []  # units whose plate ended, until a report carrying them is answered
         self._changed = asyncio.Event()
         self._stopping = asyncio.Event()
+        self._retention_wake = asyncio.Event()  # set at shutdown: the retention loop's long wait ends
         self._tasks: list[asyncio.Task] = []
         self._closing = False  # no new work
         self._loops_stop = False  # the cycles are over: the report and feed loops end
@@ -81,8 +85,11 @@ class StationService:
                                if bay.sim is not None))
         if self.cfg.dashboard is not None:
             self.link = HttpLink(self.cfg.dashboard.url, self.cfg.dashboard.resolve_token(), self.name)
+        self.ctx = ctx
+        await self.apply_retention()  # at start, before the first plate adds to the disk
         self._tasks = [asyncio.create_task(self._report_loop(), name="report"),
-                       asyncio.create_task(self._feed_loop(), name="feed")]
+                       asyncio.create_task(self._feed_loop(), name="feed"),
+                       asyncio.create_task(self._retention_loop(), name="retention")]
         log.info("station %s: %d bays, recipe %s", self.name, len(self.bays), plan.recipe_name)
         return self
 
@@ -142,6 +149,7 @@ class StationService:
         # the loops end on a flag: a cancel can be swallowed on 3.11 by a wait_for whose wait just finished
         self._loops_stop = True
         self._changed.set()
+        self._retention_wake.set()
         _, late = await asyncio.wait(self._tasks, timeout=3.0) if self._tasks else (set(), set())
         for t in late:
             t.cancel()
@@ -240,6 +248,34 @@ class StationService:
                     log.error("bay %s refused a queued plate %s: %s", bay.name, serials, exc)
                     self.queue.mark_done([(s, "", f"REFUSED: {exc}"[:200]) for s in serials])
 
+    # ---- recordings retention ----------------------------------------------------------------------
+    @property
+    def retention(self) -> RetentionPolicy:
+        r = self.cfg.retention
+        return RetentionPolicy(r.max_age_days, r.max_total_mb)
+
+    async def apply_retention(self) -> list[dict]:
+        """Remove the recordings the policy says (hashing them is file I/O: in a thread), never a running plate's."""
+        if not self.retention.active:
+            return []
+        keep = {str(e.get("run_uid"))[:8] for e in self.ctx.journal.entries() if e.get("run_uid")}
+        store = getattr(self.writer, "local", self.writer)
+        try:
+            self._disk = None
+            return await asyncio.to_thread(apply_retention, self.ctx.data_dir / "runs", self.retention, store,
+                                           f"{self.name}:retention", keep)
+        except Exception:
+            log.exception("retention: the policy could not be applied")
+            return []
+
+    async def _retention_loop(self) -> None:
+        while not self._loops_stop:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._retention_wake.wait(), timeout=self.cfg.retention.interval_s)
+            if self._loops_stop:
+                return
+            await self.apply_retention()
+
     # ---- reporting -------------------------------------------------------------------------------------
     def report(self) -> dict:
         fwd = self.writer.status() if hasattr(self.writer, "forward_pending") else None
@@ -248,7 +284,15 @@ class StationService:
                 "bays": [b.status() for b in self.bays.values()], "acks": list(self.acks)[-100:],
                 "forward_pending": int(fwd.get("pending_count") or 0) if fwd else 0,
                 "forward_error": (fwd.get("last_error") or None) if fwd else None,
-                "finished": list(self.finished)[:512]}
+                "finished": list(self.finished)[:512],
+                "recordings": self._disk_use()}
+
+    def _disk_use(self) -> dict:
+        # a report goes out every heartbeat; listing the recordings once a minute is often enough
+        now = time.monotonic()
+        if self._disk is None or now - self._disk[0] > 60.0:
+            self._disk = (now, disk_use(self.cfg.station.data_dir / "runs", self.retention))
+        return self._disk[1]
 
     async def _report_loop(self) -> None:
         if self.link is None:

@@ -64,13 +64,18 @@ def test_quality_finds_a_unit_downloads_its_recording_and_disposes(browser, reco
     assert first.locator("table.measurements tr.failing").count() >= 1
     assert first.locator("table.measurements tr:not(.failing) .fail").count() == 0
     first.locator(".plots svg.chart").first.wait_for()
-    # the MCAP download
+    # the MCAP downloads: the unit's own cut, and the plate's whole file
     with page.expect_download() as dl:
         first.locator("a.download").click()
     saved = tmp_path / "download.mcap"
     dl.value.save_as(saved)
-    assert saved.read_bytes()[:5] == b"\x89MCAP"
-    assert saved.stat().st_size == rd_size(records_dashboard, FAILING, 1)
+    assert saved.read_bytes()[:5] == b"\x89MCAP" and FAILING in dl.value.suggested_filename
+    assert 0 < saved.stat().st_size < rd_size(records_dashboard, FAILING, 1) / 2  # one unit of four
+    with page.expect_download() as dl:
+        first.locator("a.download-plate").click()
+    whole = tmp_path / "plate.mcap"
+    dl.value.save_as(whole)
+    assert whole.stat().st_size == rd_size(records_dashboard, FAILING, 1)
     # append a disposition
     form = first.locator("form.disposition")
     form.locator("select[name=kind]").select_option("override")
@@ -129,4 +134,32 @@ def test_screenshots_of_the_records_pages(browser, records_dashboard, records_da
     page.screenshot(path=str(out / "quality.png"), full_page=True)
     for name in ("records", "unit", "run", "quality"):
         assert (out / f"{name}.png").stat().st_size > 10_000
+    ctx.close()
+
+
+def test_a_recording_removed_under_retention_reads_so_on_the_run_page(browser, records_dashboard, records_data):
+    import shutil
+    import time
+    import uuid
+
+    from db.queries import load_record
+    from station.recording.retention import BUSY_S, RetentionPolicy, apply_retention
+
+    base, _, store = records_dashboard
+    src = records_data.run_of("NTA0070004", 1)
+    runs_dir = records_data.root / f"retention-{uuid.uuid4().hex[:8]}" / "runs"
+    runs_dir.mkdir(parents=True)
+    copy = runs_dir / Path(src["mcap_path"]).name
+    shutil.copyfile(src["mcap_path"], copy)
+    with store.engine.connect() as conn:
+        rec = load_record(conn, src["run_id"])
+    store.write_run(rec.model_copy(update={"run_id": uuid.uuid4(), "attempt": None, "serial": "NTA0079989",
+                                           "mcap_path": str(copy)}))
+    assert apply_retention(runs_dir, RetentionPolicy(max_age_days=1e-6), store, "st:retention",
+                           now=time.time() + 2 * BUSY_S)
+    ctx, page = _login(browser, base, "quinn", "/units/NTA0079989")
+    text = page.locator("details.attempt p.retention").inner_text()
+    assert text.startswith("Recording removed under the retention policy on ") and "audited" in text
+    assert page.locator("details.attempt a.download").count() == 0
+    assert "No plots: recording removed under the retention policy" in page.locator("details.attempt").inner_text()
     ctx.close()

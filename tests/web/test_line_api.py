@@ -177,6 +177,20 @@ def test_report_answer_round_trip(line):
     assert view["summary"]["units"] == 0 and view["summary"]["first_pass_yield"] is None
 
 
+def test_the_stations_recordings_disk_use_reaches_the_line_view(line):
+    base, _, st = line
+    olga = login(base, "olga")
+    st.report()
+    assert olga.get("/api/v1/line").json()["stations"][0]["recordings"] is None  # a station that says nothing
+    use = {"files": 12, "bytes": 206_000_000, "max_age_days": None, "max_total_mb": 200.0}
+    body = st.body() | {"recordings": use}
+    StationReport.model_validate(body)
+    st.client.post(f"/api/v1/stations/{st.name}/report", json=body).raise_for_status()
+    assert olga.get("/api/v1/line").json()["stations"][0]["recordings"] == use
+    bad = st.body() | {"recordings": {"files": -1, "bytes": 0}}
+    assert st.client.post(f"/api/v1/stations/{st.name}/report", json=bad).status_code == 422
+
+
 def test_summary_counts_todays_units_first_pass_yield_and_units_per_hour(line):
     from datetime import UTC, datetime, timedelta
 

@@ -7,13 +7,19 @@ import hashlib
 import io
 import json
 import os
+import shutil
+import time
 import uuid
+from pathlib import Path
 
 import httpx
 import pytest
+from mcap.reader import make_reader
 
 from db.queries import load_record
+from station.analyze_cmd import analyze_command
 from station.recipes.words import explain, fmt_number
+from station.recording.retention import BUSY_S, RetentionPolicy, apply_retention
 from tests.web import records_data as rd
 from tests.web.conftest import session
 from tests.web.records_data import BAD_CODE, BAD_UNIT, FAIL_CODE, FAILING, SERIALS
@@ -147,13 +153,78 @@ def test_plots_come_from_the_recording(quinn, records_data):
     assert 100 < len(p["trace"]["t"]) <= 1500
 
 
-def test_download_the_recording(quinn, records_data):
+def test_download_the_plates_whole_recording(quinn, records_data):
     run = records_data.run_of(FAILING, 2)
-    r = quinn.get(f"/api/v1/runs/{run['run_id']}/recording")
+    r = quinn.get(f"/api/v1/runs/{run['run_id']}/recording", params={"plate": "true"})
     assert r.status_code == 200 and r.content.startswith(MCAP_MAGIC)
     assert len(r.content) == run["mcap_size"]
     assert hashlib.sha256(r.content).hexdigest() == run["mcap_sha256"] == r.headers["x-recording-sha256"]
     assert "attachment" in r.headers["content-disposition"]
+
+
+def _messages(data: bytes, topics=None) -> list[tuple[str, int, bytes]]:
+    with io.BytesIO(data) as f:  # the seeking reader: the summary, the chunk indexes and every chunk's CRC
+        return [(ch.topic, m.log_time, m.data)
+                for _, ch, m in make_reader(f, validate_crcs=True).iter_messages(topics=topics)]
+
+
+def test_a_units_download_is_its_own_cut_of_the_plate_file(quinn, records_data, capsys, tmp_path):
+    run = records_data.run_of(FAILING, 1)
+    r = quinn.get(f"/api/v1/runs/{run['run_id']}/recording")
+    assert r.status_code == 200 and r.content.startswith(MCAP_MAGIC) and r.content[-8:] == r.content[:8]  # footer magic
+    assert hashlib.sha256(r.content).hexdigest() == r.headers["x-recording-sha256"]
+    assert r.headers["x-plate-recording-sha256"] == run["mcap_sha256"]
+    assert FAILING in r.headers["content-disposition"] and "attachment" in r.headers["content-disposition"]
+    plate = Path(run["mcap_path"]).read_bytes()  # the station stores the file's absolute path
+    assert len(r.content) < len(plate) / 2  # four units on the plate
+    cut = _messages(r.content)
+    topics = {t for t, _, _ in cut}
+    others = set(SERIALS) - {FAILING}
+    assert not any(s in t for t in topics for s in others)
+    assert {"/run/start", "/run/stop", "/gimbal", "/steps", "/engine", f"/unit/{FAILING}/samples_block",
+            f"/unit/{FAILING}/windows", f"/unit/{FAILING}/measurements", f"/unit/{FAILING}/result"} <= topics
+    # the unit's and the shared messages, byte for byte with their times, and nothing else
+    whole = _messages(plate)
+    kept = [m for m in whole if m[0] in topics - {"/io"}]
+    assert [m for m in cut if m[0] != "/io"] == kept
+    io_cut = [json.loads(d) for t, _, d in cut if t == "/io"]
+    assert io_cut and {f["serial"] for f in io_cut} == {FAILING}
+    assert len(io_cut) == sum(1 for t, _, d in whole if t == "/io" and json.loads(d)["serial"] == FAILING)
+    with io.BytesIO(r.content) as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["cut"] == {"serial": FAILING, "source": os.path.basename(run["mcap_path"]),
+                           "source_sha256": run["mcap_sha256"]}
+    # the cut re-analyses like the plate's file: every recorded parameter reproduces
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(r.content)
+    assert analyze_command(path, json_out=True) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [u["serial"] for u in out["units"]] == [FAILING] and out["units"][0]["reproduce"]["ok"]
+    assert out["units"][0]["recorded_outcome"] == "FAIL"
+
+
+def test_a_recording_removed_under_the_retention_policy_says_so(quinn, records_dashboard, records_data):
+    _, _, store = records_dashboard
+    src = records_data.run_of("NTA0070004", 1)
+    runs_dir = records_data.root / f"retention-{uuid.uuid4().hex[:8]}" / "runs"
+    runs_dir.mkdir(parents=True)
+    copy = runs_dir / Path(src["mcap_path"]).name
+    shutil.copyfile(src["mcap_path"], copy)
+    stored = _store_copy_of(store, src["run_id"], serial="NTA0079990", mcap_path=str(copy))
+    assert quinn.get(f"/api/v1/runs/{stored.run_id}").json()["recording"]["available"]
+    later = time.time() + 2 * BUSY_S  # the copy is fresh: retention leaves a file being written alone
+    done = apply_retention(runs_dir, RetentionPolicy(max_total_mb=1), store, "st-e2e:retention", now=later)
+    assert [d["file"] for d in done] == [copy.name] and not copy.exists()
+    info = quinn.get(f"/api/v1/runs/{stored.run_id}").json()["recording"]
+    assert not info["available"] and info["removed"] and info["download"] is None
+    assert info["reason"].startswith("recording removed under the retention policy on ")
+    assert src["mcap_sha256"] in info["reason"]  # the removed file's hash, as the audit event keeps it
+    for what in ("recording", "plots"):
+        r = quinn.get(f"/api/v1/runs/{stored.run_id}/{what}")
+        assert r.status_code == 410 and "retention policy" in r.json()["detail"]
+    ev = quinn.get("/api/v1/audit", params={"action": "recording.removed", "target_id": copy.name}).json()["events"]
+    assert len(ev) == 1 and ev[0]["actor"] == "st-e2e:retention"
+    assert quinn.get(f"/api/v1/runs/{stored.run_id}").status_code == 200  # the record stays
 
 
 def test_download_refuses_paths_outside_the_roots(quinn, records_dashboard, records_data, tmp_path):

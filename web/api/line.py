@@ -71,6 +71,7 @@ class StationView(BaseModel):
     forward_pending: int
     forward_error: str | None
     bays: list[BayView]
+    recordings: dict | None = None  # files, bytes, max_age_days, max_total_mb: the recordings' disk use and policy
 
 
 class Summary(BaseModel):

@@ -7,6 +7,7 @@ Nothing here changes a record: there is no PUT, PATCH or DELETE on any of these 
 
 from __future__ import annotations
 
+import hashlib
 import uuid
 from datetime import UTC, datetime
 from pathlib import Path
@@ -14,14 +15,15 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi import Path as PathParam
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from db import queries as q
 from db import web_queries as wq
 from db.models import RunOutcome
+from station.recording.retention import removed_entry
 from web.permissions import allowed
-from web.plots import RecordingCache, unit_plots
+from web.plots import RecordingCache, unit_cut, unit_plots
 from web.security import Principal, require
 
 Reader = Annotated[Principal, require("records.read")]
@@ -36,6 +38,7 @@ Name64 = Annotated[str | None, Query(min_length=1, max_length=64)]
 Since = Annotated[datetime | None, Query(description="started at or after (ISO 8601; no zone means UTC)")]
 Until = Annotated[datetime | None, Query(description="started before (ISO 8601; no zone means UTC)")]
 _PLOTS = RecordingCache(unit_plots)
+_CUTS = RecordingCache(unit_cut, size=4)  # a unit's cut is about an eighth of its plate's file
 _404 = {404: {"description": "not found (the detail says what)"}}
 
 
@@ -119,6 +122,10 @@ def resolve_recording(request: Request, mcap_path: str | None) -> Path:
         real = c.resolve()
         if any(real.is_relative_to(r) for r in roots):
             if not real.is_file():
+                if (gone := removed_entry(real)) is not None:
+                    raise HTTPException(410, f"recording removed under the retention policy on "
+                                             f"{gone.get('removed_at', '?')[:10]} ({gone.get('reason')}; "
+                                             f"SHA-256 {gone.get('sha256')}, audited)")
                 raise HTTPException(404, f"the recording {p.name} is no longer on disk where the run stored it "
                                          f"({mcap_path})")
             return real
@@ -133,7 +140,9 @@ def _recording_info(request: Request, rec: dict) -> dict:
         ok, why = True, None
     except HTTPException as exc:
         ok, why = False, exc.detail
-    return {"available": ok, "reason": why, "download": f"{base}/recording" if ok else None,
+    removed = not ok and str(why).startswith("recording removed under")  # by the station's retention policy
+    return {"available": ok, "reason": why, "removed": removed, "download": f"{base}/recording" if ok else None,
+            "plate_download": f"{base}/recording?plate=true" if ok else None,
             "plots": f"{base}/plots" if ok else None, "sha256": art["sha256"], "size": art["size"]}
 
 
@@ -195,7 +204,7 @@ def run_record(run_id: uuid.UUID, request: Request, p: Reader) -> dict[str, Any]
 
 
 @router.get("/runs/{run_id}/plots", summary="Plot data from the run's recording, for this run's unit",
-            responses=_404)
+            responses={**_404, 410: {"description": "the station's retention policy removed the recording"}})
 def run_plots(run_id: uuid.UUID, request: Request, p: Reader) -> dict[str, Any]:
     rec = _record(request, run_id)
     path = resolve_recording(request, rec["artifacts"]["mcap"]["path"])
@@ -203,18 +212,32 @@ def run_plots(run_id: uuid.UUID, request: Request, p: Reader) -> dict[str, Any]:
     return {"run_id": str(run_id), **data}
 
 
-@router.get("/runs/{run_id}/recording", summary="Download the run's MCAP recording", response_class=FileResponse,
+@router.get("/runs/{run_id}/recording", summary="Download the unit's MCAP recording (or its plate's whole file)",
+            response_class=FileResponse,
             responses={**_404, 403: {"description": "the stored path is outside the recordings roots"},
-                       409: {"description": "the file on disk is not the size the record says"}})
-def run_recording(run_id: uuid.UUID, request: Request, p: Reader) -> FileResponse:
+                       409: {"description": "the file on disk is not the size the record says"},
+                       410: {"description": "the station's retention policy removed the recording (audited)"}})
+def run_recording(run_id: uuid.UUID, request: Request, p: Reader,
+                  plate: Annotated[bool, Query(description="the plate's whole file, every unit's channels")] = False
+                  ) -> Response:
+    """By default this run's unit only: its channels and the plate's shared ones (start, stop, engine, steps,
+    gimbal, its own /io frames), cut from the plate's file, still a valid MCAP. `X-Recording-SHA256` is the
+    served file's hash; `X-Plate-Recording-SHA256` the recorded plate file's, as the record holds it."""
     rec = _record(request, run_id)
     art = rec["artifacts"]["mcap"]
     path = resolve_recording(request, art["path"])
     if art["size"] is not None and path.stat().st_size != art["size"]:
         raise HTTPException(409, f"{path.name} is {path.stat().st_size} bytes but the record says {art['size']}: "
                                  "it is not the file the run wrote")
-    headers = {"X-Recording-SHA256": art["sha256"]} if art["sha256"] else {}
-    return FileResponse(path, media_type="application/octet-stream", filename=path.name, headers=headers)
+    if plate:
+        headers = {"X-Recording-SHA256": art["sha256"]} if art["sha256"] else {}
+        return FileResponse(path, media_type="application/octet-stream", filename=path.name, headers=headers)
+    data = _CUTS.get(path, rec["serial"])
+    name = f"{path.stem}_{rec['serial']}.mcap"
+    headers = {"Content-Disposition": f'attachment; filename="{name}"',
+               "X-Recording-SHA256": hashlib.sha256(data).hexdigest(),
+               **({"X-Plate-Recording-SHA256": art["sha256"]} if art["sha256"] else {})}
+    return Response(data, media_type="application/octet-stream", headers=headers)
 
 
 # -- dispositions -----------------------------------------------------------------------------------------

@@ -46,7 +46,10 @@ function stationPanel(st) {
       st.online ? el("span", { class: "online" }, "\u25CF online")
                 : el("span", { class: "offline-flag" }, `\u26A0 OFFLINE \u2013 no report for ${fmtDuration(st.age_s)}`),
       st.forward_pending ? el("span", { class: "forward" + (st.forward_error ? " abnormal" : "") },
-        `${st.forward_pending} record(s) waiting for the central store` + (st.forward_error ? `: ${st.forward_error}` : "")) : null),
+        `${st.forward_pending} record(s) waiting for the central store` + (st.forward_error ? `: ${st.forward_error}` : "")) : null,
+      st.recordings ? el("span", { class: "recordings-use" }, `recordings ${(st.recordings.bytes / 1e6).toFixed(0)} MB in ${st.recordings.files} files` +
+        (st.recordings.max_total_mb ? ` (kept under ${st.recordings.max_total_mb} MB)` : "") +
+        (st.recordings.max_age_days ? ` (kept ${st.recordings.max_age_days} days)` : "")) : null),
     el("div", { class: "bays" }, st.bays.map(b => bayCard(st, b))));
 }
 

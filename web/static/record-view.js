@@ -116,8 +116,12 @@ const RV = (() => {
 
   function download(rec) {
     const r = rec.recording;
+    // a recording the station's retention policy removed says so (the removal is audited), not a broken link
+    if (r.removed) return el("p", { class: "muted retention" }, r.reason.charAt(0).toUpperCase() + r.reason.slice(1));
     if (!r.available) return el("p", { class: "warnmark" }, `Recording not available: ${r.reason}`);
-    return el("p", {}, el("a", { href: r.download, class: "download", download: "" }, "Download the MCAP recording"),
+    return el("p", {}, el("a", { href: r.download, class: "download", download: "" }, "Download this unit's MCAP recording"),
+      el("span", { class: "muted" }, " (its channels and the plate's shared ones) · "),
+      el("a", { href: r.plate_download, class: "download-plate", download: "" }, "the plate's whole file"),
       el("span", { class: "muted" }, ` ${(r.size / 1e6).toFixed(1)} MB, SHA-256 `), el("span", { class: "mono" }, (r.sha256 || "").slice(0, 16) + "…"));
   }
 
