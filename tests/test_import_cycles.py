@@ -21,12 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("station", "db", "web", "fixtures")
 
 # Each entry: the cycle's members, sorted (a strongly connected component of the graph), and why it stays.
-ALLOWED_COMPONENT_CYCLES: dict[tuple[str, ...], str] = {
-    # station.mcap_recorder imports station.engine.documents; the engine imports the recorder's layout (the io
-    # topic, the unit topics). Issue 14 moves the recording to station/recording/, a leaf that imports nothing
-    # of the engine (in hand on another branch, 2026-12-17): delete this entry when that lands.
-    ("station.engine", "station.mcap_recorder"): "the recording's layout lives beside its writer (issue 14)",
-}
+ALLOWED_COMPONENT_CYCLES: dict[tuple[str, ...], str] = {}
 ALLOWED_MODULE_CYCLES: dict[tuple[str, ...], str] = {}
 
 
