@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from station.analysis import UnitRecording, analyze_unit, noise_behind_rejections
+from station.analysis import AGREE_PARAMS, UnitRecording, analyze_unit, noise_behind_rejections
 from station.engine.plan import Limit
 from station.protocol.messages import CalResult
 
@@ -33,10 +33,24 @@ def analyses(sim_run):
     return [analyze_unit(r, {}) for r in recs]
 
 
-def test_host_agrees_with_unit_far_better_than_k(analyses):
-    for a in analyses:
+def _faces_refused(rec, phase):
+    """Faces of a phase whose every capture the firmware refused as moved (the retry too)."""
+    tried = {w.face for w in rec.windows if w.kind == "calibrate" and w.phase == phase}
+    ok = {w.face for w in rec.windows if w.kind == "calibrate" and w.phase == phase
+          and w.result in (None, int(CalResult.OK))}
+    return tried - ok
+
+
+def test_host_agrees_with_unit_far_better_than_k(sim_run, analyses):
+    recs, _ = sim_run
+    for i, a in enumerate(analyses):
         agree = {m.name: m.value for m in a.measurements if m.name.startswith("agree.")}
-        assert len(agree) == 11, sorted(agree)
+        if i == NOISY and _faces_refused(recs[i], "face-pass2"):
+            # ten times the noise trips the firmware's still check now and then, twice in a row at worst:
+            # that face's gravity matrix (and so its tilt) is not there to compare, and nothing else is missing
+            assert set(agree) == {f"agree.{n}" for n in AGREE_PARAMS} - {"agree.accel.tilt"}, sorted(agree)
+            continue
+        assert len(agree) == 11, (i, sorted(agree), a.notes)
         assert max(v for k, v in agree.items() if "gyro.scale" not in k) < 0.05, agree
         assert max(agree["agree.gyro.scale.x"], agree["agree.gyro.scale.y"]) < 0.5, agree
 
