@@ -180,30 +180,24 @@ def cmd_list(args) -> int:
 
 
 def cmd_disable(args) -> int:
-    store = _open(args)
-    try:
-        user = store.get_user(args.username)
-        if user is None:
-            return _fail(f"no user {args.username!r}")
-        if user["disabled_at"] is None:
-            store.disable_user(args.username, actor=_actor())
-    finally:
-        store.close()
-    print(f"disabled {args.username} (a running dashboard ends their sessions within seconds)")
-    return 0
+    return _set_disabled(args, True, "(a running dashboard ends their sessions within seconds)")
 
 
 def cmd_enable(args) -> int:
+    return _set_disabled(args, False, "; tokens issued before the disable stay revoked")
+
+
+def _set_disabled(args, disable: bool, note: str) -> int:
     store = _open(args)
     try:
         user = store.get_user(args.username)
         if user is None:
             return _fail(f"no user {args.username!r}")
-        if user["disabled_at"] is not None:
-            store.enable_user(args.username, actor=_actor())
+        if (user["disabled_at"] is None) == disable:  # already so: nothing to change, nothing to audit
+            (store.disable_user if disable else store.enable_user)(args.username, actor=_actor())
     finally:
         store.close()
-    print(f"enabled {args.username}; tokens issued before the disable stay revoked")
+    print(f"{'disabled' if disable else 'enabled'} {args.username}{' ' if disable else ''}{note}")
     return 0
 
 

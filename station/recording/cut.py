@@ -61,14 +61,9 @@ def cut_unit(src: str | Path, serial: str, out: BinaryIO, chunk_size: int = 128 
         except Exception as exc:  # an unfinished file ends mid-record: the cut holds what was read
             if not records:
                 raise ValueError(f"{src.name} is not an MCAP recording: {exc}") from exc
-    w.add_metadata(CUT_METADATA, {"serial": serial, "source": src.name, "source_sha256": _sha256(src)})
+    with open(src, "rb") as f:
+        digest = hashlib.file_digest(f, "sha256").hexdigest()
+    w.add_metadata(CUT_METADATA, {"serial": serial, "source": src.name, "source_sha256": digest})
     w.finish()
     return n
 
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            h.update(block)
-    return h.hexdigest()

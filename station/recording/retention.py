@@ -70,11 +70,8 @@ def due(files: list[Path], policy: RetentionPolicy, now: float, keep: Collection
 
 
 def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
     with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def apply_retention(runs_dir: Path, policy: RetentionPolicy, store, actor: str, keep: Collection[str] = (),
