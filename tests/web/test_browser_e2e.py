@@ -244,7 +244,7 @@ WATCH_STEPS = """(sel) => {
 # ---- the tests ---------------------------------------------------------------------------------------------
 def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots):
     ctx, page = login(browser, line.base, "olga", "/operator", shot=shots / "login.png",
-                      viewport={"width": 1400, "height": 1100})
+                      viewport={"width": 1920, "height": 1080})  # a line PC's screen (docs/dashboard.md)
     assert "olga" in page.locator("#operator-name").inner_text()
     page.locator(f"#serial-{UNITS}").wait_for()
     assert page.locator("input.serial").count() == UNITS  # the plate size the station reported
