@@ -259,8 +259,9 @@ class LineHub:
                     "stations": stations}
 
     def summary(self, store, ttl_s: float | None = None) -> dict:
-        """Today's units, first-pass yield and units per hour (the last 60 minutes' runs), from the records
-        store; cached for `summary_ttl_s` because every screen on the line asks on every change."""
+        """Today's units, first-pass yield and units per hour (units whose first attempt started in the last 60
+        minutes), for the line and per bay,
+        from the records store; cached for `summary_ttl_s` because every screen on the line asks on every change."""
         ttl = self.summary_ttl_s if ttl_s is None else ttl_s
         now = self.clock()
         cached = self._summary
@@ -274,15 +275,26 @@ class LineHub:
         local_now = datetime.fromtimestamp(now).astimezone()
         midnight = local_now.replace(hour=0, minute=0, second=0, microsecond=0)
         hour_ago = local_now - timedelta(hours=1)
+        first = runs.alias("first")  # a unit counts where and when its first attempt started
+        passed = sa.func.sum(sa.case((first.c.outcome == "PASS", 1), else_=0))
         with store.engine.connect() as conn:
             y = yields(conn, RunFilter(since=midnight))
             runs_today = conn.execute(sa.select(sa.func.count()).select_from(runs)
                                       .where(runs.c.started_at >= midnight)).scalar_one()
+            # units, like `units` today: a unit's retest in the hour is not another unit
             last_hour = conn.execute(sa.select(sa.func.count()).select_from(runs)
-                                     .where(runs.c.started_at >= hour_ago)).scalar_one()
+                                     .where(runs.c.attempt == 1, runs.c.started_at >= hour_ago)).scalar_one()
+            per_bay = conn.execute(
+                sa.select(first.c.station, first.c.bay, sa.func.count().label("units"), passed.label("fp"),
+                          sa.func.sum(sa.case((first.c.started_at >= hour_ago, 1), else_=0)).label("hour"))
+                .where(first.c.attempt == 1, first.c.started_at >= midnight)
+                .group_by(first.c.station, first.c.bay)).all()
+        bays = [{"station": r.station, "bay": r.bay, "units": r.units, "first_pass": int(r.fp or 0),
+                 "first_pass_yield": int(r.fp or 0) / r.units if r.units else None,
+                 "units_per_hour": int(r.hour or 0)} for r in per_bay]
         out = {"date": midnight.date().isoformat(), "units": y["units"], "runs": runs_today,
                "first_pass": y["first_pass"], "first_pass_yield": y["first_pass_yield"],
-               "units_per_hour": last_hour, "computed_at": now}
+               "units_per_hour": last_hour, "bays": bays, "computed_at": now}
         self._summary = (now, out)
         return out
 

@@ -198,12 +198,16 @@ def test_summary_counts_todays_units_first_pass_yield_and_units_per_hour(line):
     if len(today) == 4:  # not just after midnight, when some of these belong to yesterday
         assert (s["units"], s["runs"], s["first_pass"]) == (3, 4, 2)
         assert s["first_pass_yield"] == pytest.approx(2 / 3)
-    assert s["units_per_hour"] == 3  # the runs of the last 60 minutes, every attempt
+    # units, like the day's: NTA-1 and NTA-2 started in the last 60 minutes; NTA-2's retest is not a unit more
+    assert s["units_per_hour"] == 2
+    if len(today) == 4:  # and per bay (make_record's), counted the same way
+        assert s["bays"] == [{"station": "ST-01", "bay": "BAY-A", "units": 3, "first_pass": 2,
+                              "first_pass_yield": pytest.approx(2 / 3), "units_per_hour": 2}]
     # cached for a moment, then fresh
     store.write_run(make_record("NTA-4", "PASS", started_at=now, ended_at=now))
-    assert login(base, "olga").get("/api/v1/line").json()["summary"]["units_per_hour"] == 3
+    assert login(base, "olga").get("/api/v1/line").json()["summary"]["units_per_hour"] == 2
     time.sleep(app.state.hub.summary_ttl_s)
-    assert login(base, "olga").get("/api/v1/line").json()["summary"]["units_per_hour"] == 4
+    assert login(base, "olga").get("/api/v1/line").json()["summary"]["units_per_hour"] == 3
 
 
 def test_a_broken_dispatcher_does_not_cut_the_station_off(line):

@@ -73,13 +73,23 @@ class StationView(BaseModel):
     bays: list[BayView]
 
 
+class BayFigures(BaseModel):
+    station: str
+    bay: str
+    units: int  # units whose first attempt started today on this bay
+    first_pass: int
+    first_pass_yield: float | None
+    units_per_hour: int  # of those, the ones started in the last 60 minutes
+
+
 class Summary(BaseModel):
     date: str
     units: int  # units whose first attempt started today (the dashboard's local day)
     runs: int  # every attempt started today
     first_pass: int
     first_pass_yield: float | None
-    units_per_hour: int  # runs started in the last 60 minutes
+    units_per_hour: int  # units whose first attempt started in the last 60 minutes (a retest is no new unit)
+    bays: list[BayFigures] = []  # the same figures per bay (a unit counts on the bay of its first attempt)
     computed_at: float
 
 
