@@ -43,8 +43,9 @@ class RealLine:
     analysis worker process, whatever state the test left them in."""
 
     def __init__(self, root: Path, speed: float = SPEED, units: int = UNITS, defects: dict | None = None,
-                 heartbeat_s: float = 1.0) -> None:
+                 heartbeat_s: float = 1.0, more_bays: list[dict] | None = None) -> None:
         self.root, self.speed, self.units = root, speed, units
+        self.more_bays = list(more_bays or [])  # BayConfig fields of bays after bay-1 (the line screen's tests)
         self.defects = dict(DEFECTS if defects is None else defects)
         self.heartbeat_s = heartbeat_s
         self.store = self.app = self.base = self.service = None
@@ -102,7 +103,8 @@ class RealLine:
             dashboard=DashboardSection(url=self.base, token=token, heartbeat_s=self.heartbeat_s),
             queue=QueueSection(),
             bay=[BayConfig(name="bay-1", plate_size=self.units,
-                           sim=SimBayConfig(units=self.units, seed=11, defects=self.defects))])
+                           sim=SimBayConfig(units=self.units, seed=11, defects=self.defects)),
+                 *(BayConfig(**b) for b in self.more_bays)])
         self._stack.callback(_end_analysis_worker)
         self._stack.callback(self._stop_station)  # runs first: the station closes the shared store
         self._thread = threading.Thread(target=lambda: asyncio.run(self._station_main()), name="e2e-station",
@@ -272,7 +274,7 @@ def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots)
     wait_js(line_page, "parseInt(document.querySelector('#bay-st-e2e-bay-1 .pct').textContent) >= 25",
                                 timeout=30_000)
     assert line_page.locator("#bay-st-e2e-bay-1").get_attribute("data-state") == "running"
-    line_page.screenshot(path=str(shots / "line.png"), full_page=True)
+    # (docs' line.png, of several bays at 1920x1080, comes from test_browser_line_tv.py)
     page.screenshot(path=str(shots / "operator-running.png"), full_page=True)
 
     # the verdicts: a big PASS or FAIL per slot, the reason in plain words for a FAIL

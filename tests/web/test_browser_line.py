@@ -33,7 +33,8 @@ def line(web_store):
 
 def shot_path(tmp_path: Path, name: str) -> Path:
     """docs/screenshots/<name> when NTARS_SCREENSHOTS=1, else the test's temporary directory (the page is still
-    rendered). docs' line.png and operator.png come from the real station (test_browser_e2e.py); the scripted
+    rendered). docs' line.png and operator.png come from the real station (test_browser_line_tv.py,
+    test_browser_e2e.py); the scripted
     station here gives the picture of a faulted bay."""
     if screenshots_wanted():
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
