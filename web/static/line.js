@@ -47,6 +47,11 @@ function figure(label, value, attrs = {}) {
   return el("div", { class: "fig", ...attrs }, el("span", { class: "fig-label" }, label), el("span", { class: "fig-value" }, value));
 }
 
+function deviation(actual, plan) {
+  const d = Math.round(100 * (actual - plan) / plan);
+  return d === 0 ? "on plan" : `${d > 0 ? "+" : "\u2212"}${Math.abs(d)} %`;
+}
+
 // Cycle time against the plan: the plate in hand (elapsed) or the last one; units/h and first-pass yield
 // counted in units (a unit's first attempt, on this bay, today), as the line's own figures are.
 function figures(b, f, inRun, over) {
@@ -56,9 +61,10 @@ function figures(b, f, inRun, over) {
         `Elapsed ${fmtDuration(b.elapsed_s)} / expected ${fmtDuration(b.expected_s)}`,
         over ? el("span", { class: "flag" }, " \u25B2 over time") : null), { "data-fig": "cycle" })
     : b.last_cycle_s
-      ? figure("Last cycle", el("span", { class: "times last-cycle", "data-cycle": b.last_cycle_s, "data-expected": exp ?? "" },
-          `Last cycle ${fmtDuration(b.last_cycle_s)} / expected ${fmtDuration(exp)}`), { "data-fig": "cycle" })
-      : figure("Cycle", `plan ${fmtDuration(b.expected_s)}`, { "data-fig": "cycle" });
+      ? figure("Cycle", el("span", { class: "times last-cycle", "data-cycle": b.last_cycle_s, "data-expected": exp ?? "" },
+          `Last cycle ${fmtDuration(b.last_cycle_s)} / expected ${fmtDuration(exp)}`, exp ? ` (${deviation(b.last_cycle_s, exp)})` : ""),
+          { "data-fig": "cycle" })
+      : figure("Cycle", b.expected_s ? `plan ${fmtDuration(b.expected_s)}` : "\u2013", { "data-fig": "cycle" });
   return el("div", { class: "figs" }, cycle,
     figure("Units/h", f ? f.units_per_hour : 0, { "data-fig": "uph" }),
     figure("First pass", f && f.units ? `${fmtPercent(f.first_pass_yield, 0)} (${f.first_pass}/${f.units})` : "\u2013",
@@ -74,7 +80,7 @@ function bayCard(st, b, f) {
   const alarms = b.alarms || [];
   return el("article", { class: `bay bay-${b.state}`, id: `bay-${st.station}-${b.bay}`, "data-state": b.state },
     el("header", {},
-      el("h3", {}, `Bay ${b.bay}`), stateBadge(b.state),
+      el("h3", {}, /^bay/i.test(b.bay) ? b.bay : `Bay ${b.bay}`), stateBadge(b.state),
       b.state === "offline" ? el("span", { class: "was" }, `last: ${b.reported_state}`) : null,
       holdNote(b), fixtureChip(b)),
     alarms.length ? el("ul", { class: "alarms" }, alarms.map(a =>
