@@ -35,8 +35,9 @@ STATE_PX, STATE_CAP_PX, SERIAL_PX = 32.0, 24.0, 20.0
 MEASURE = """() => {
   const H = Math.min(innerHeight, innerWidth * 9 / 16);
   const ctx = document.createElement("canvas").getContext("2d");
-  const cap = e => { const cs = getComputedStyle(e);
-    ctx.font = `${cs.fontWeight} ${cs.fontSize} ${cs.fontFamily}`; return ctx.measureText("H").actualBoundingBoxAscent; };
+  const cap = e => { const cs = getComputedStyle(e);  // the rendered capital's height in this font
+    ctx.font = `${cs.fontWeight} ${cs.fontSize} ${cs.fontFamily}`;
+    return ctx.measureText("H").actualBoundingBoxAscent; };
   const px = e => parseFloat(getComputedStyle(e).fontSize);
   const over = [...document.querySelectorAll("#stations .bay, #stations .bay *, .summary, .summary *")]
     .filter(e => e.getClientRects().length && e.scrollWidth > e.clientWidth + 1)
@@ -123,7 +124,7 @@ def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_pat
         r = c.post("/api/v1/stations/st-e2e/bays/bay-3/commands", json={"type": "start", "serials": ABORTED})
         assert r.status_code == 202, r.text
         line.wait(lambda: hub_bay(line, "bay-3")["step"] is not None, 60, "bay-3 to run")
-        for size, page in pages.items():
+        for page in pages.values():
             wait_js(page, "document.querySelector('#bay-st-e2e-bay-3[data-state=running] .progress') && "
                           "document.querySelector('#bay-st-e2e-bay-1 .outcome-FAIL')", timeout=10_000)
         measured = {size: page.evaluate(MEASURE) for size, page in pages.items()}
