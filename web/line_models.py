@@ -62,6 +62,8 @@ class BayStatus(_Strict):
     accepts_batch: bool = True  # takes work from the line's batch queue when idle
     holding: bool = False  # the last plate is the operator's (verdicts shown) until she clears it
     last_exit: str | None = Field(None, max_length=16)  # how the plate on the bay ended: success|fail|error|abort
+    fixture_id: str | None = Field(None, max_length=64)  # the fixture the bay's plates calibrate with
+    fixture_check: bool = False  # production needs a recent passing check (its alarms say when it is due/failed)
 
 
 class CommandAck(_Strict):

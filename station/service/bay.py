@@ -409,6 +409,7 @@ class BayController:
                 "alarms": list(self.alarms)[-50:],
                 "changed_at": self.changed_at, "plate_size": self.plate_size,
                 "holding": self.holding, "last_exit": self.last.exit_status if e is None else None,
+                "fixture_id": self.fixture_id, "fixture_check": self.fixture_gate is not None,
                 "accepts_batch": self.accepts_batch and self.state == "idle" and not self.holding}
 
 

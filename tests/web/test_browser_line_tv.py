@@ -63,6 +63,7 @@ MEASURE = """() => {
             card_bg: colour("#bay-st-e2e-bay-1", "backgroundColor"),
             faulted_bg: colour('#bay-st-e2e-bay-2 .state[data-state="faulted"]', "backgroundColor"),
             fixture_bg: colour("#bay-st-e2e-bay-2 .fixture", "backgroundColor"),
+            fixture_ok_ink: colour("#bay-st-e2e-bay-1 .fixture", "color"),
             alarm_bg: colour("#bay-st-e2e-bay-2 .alarm", "backgroundColor"),
             abort_bg: colour("#bay-st-e2e-bay-3 .hold-abort", "backgroundColor")}};
 }"""
@@ -140,7 +141,7 @@ def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_pat
         assert outcomes[("bay-st-e2e-bay-1", "3")] == "FAIL", outcomes
         col = m["colours"]
         # normal: grey (idle, running, pass, the card)
-        for key in ("pass_ink", "pass_bg", "idle_ink", "idle_border", "running_ink", "running_bg", "card_bg"):
+        for key in ("pass_ink", "pass_bg", "fixture_ok_ink", "idle_ink", "idle_border", "running_ink", "running_bg", "card_bg"):
             assert grey(col[key]), (size, key, col[key])
         # a person is needed: colour (a FAIL, the bay's fault and alarm, the fixture check due)
         for key in ("fail_bg", "faulted_bg", "fixture_bg", "alarm_bg"):
@@ -169,6 +170,8 @@ def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_pat
     assert per_bay["bay-1"]["units"] == len(PLATE) and per_bay["bay-3"]["units"] == len(ABORTED)
     assert per_bay["bay-1"]["first_pass"] == len(PLATE) - 1 and per_bay["bay-3"]["first_pass"] == 0
     page = pages[(1920, 1080)]
+    assert page.locator("#bay-st-e2e-bay-1 .fixture").inner_text() == "Fixture sim-11"  # its fixture, in grey
+    assert page.locator("#bay-st-e2e-bay-2 .fixture").get_attribute("data-fixture") == "FIXTURE_CHECK_DUE"
     page.reload()
     wait_js(page, f"document.getElementById('units').textContent === '{units}'", timeout=10_000)
     assert page.locator("#uph").inner_text() == str(units)

@@ -37,10 +37,14 @@ function holdNote(b) {
     : el("span", { class: "hold", "data-hold": "done" }, "Plate done \u2014 unload");
 }
 
+// The fixture: in colour while its check stops production, else its name in grey.
 function fixtureChip(b) {
   const a = (b.alarms || []).find(x => x.code in FIXTURE_WORDS);
-  return a ? el("span", { class: `fixture fixture-${a.code === "FIXTURE_CHECK_FAILED" ? "failed" : "due"}`,
-    "data-fixture": a.code }, `\u25B2 ${FIXTURE_WORDS[a.code]}`) : null;
+  if (a) return el("span", { class: `fixture fixture-${a.code === "FIXTURE_CHECK_FAILED" ? "failed" : "due"}`,
+    "data-fixture": a.code, title: b.fixture_id || "" }, `\u25B2 ${FIXTURE_WORDS[a.code]}`);
+  if (!b.fixture_id) return null;
+  return el("span", { class: "fixture fixture-ok", "data-fixture": b.fixture_check ? "gated" : "ungated",
+    title: b.fixture_check ? "production needs a recent passing fixture check" : "" }, `Fixture ${b.fixture_id}`);
 }
 
 function figure(label, value, attrs = {}) {
