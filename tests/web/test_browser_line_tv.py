@@ -116,6 +116,7 @@ def check_rule(m: dict, size: tuple[int, int]) -> None:
 def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_path):
     line = tv_line
     line.wait(lambda: hub_bay(line, "bay-2")["state"] == "faulted", 30, "bay-2 to fault for its fixture check")
+    assert hub_bay(line, "bay-2")["fixture_check"] and not hub_bay(line, "bay-1")["fixture_check"]
     pages = {}
     for w, h in SCREENS:
         _ctx, page = login(browser, line.base, "quinn", "/", viewport={"width": w, "height": h})
@@ -125,23 +126,25 @@ def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_pat
         r = c.post("/api/v1/stations/st-e2e/bays/bay-3/commands", json={"type": "start", "serials": ABORTED})
         assert r.status_code == 202, r.text
         line.wait(lambda: hub_bay(line, "bay-3")["step"] is not None, 60, "bay-3 to run")
-        for page in pages.values():
+        # the plate runs ~11 s at this speed: measure at once, the docs' picture, then abort it
+        measured = {}
+        for size, page in pages.items():
             wait_js(page, "document.querySelector('#bay-st-e2e-bay-3[data-state=running] .progress') && "
                           "document.querySelector('#bay-st-e2e-bay-1 .outcome-FAIL')", timeout=10_000)
-        measured = {size: page.evaluate(MEASURE) for size, page in pages.items()}
-        for size, page in pages.items():
-            path = (SCREENSHOTS if screenshots_wanted() and size == (1920, 1080) else tmp_path) / (
-                "line.png" if size == (1920, 1080) else f"line-{size[0]}x{size[1]}.png")
-            page.screenshot(path=str(path))
+            measured[size] = page.evaluate(MEASURE)
+        pages[(1920, 1080)].screenshot(path=str((SCREENSHOTS if screenshots_wanted() else tmp_path) / "line.png"))
         r = c.post("/api/v1/stations/st-e2e/bays/bay-3/commands", json={"type": "abort", "reason": "wrong plate"})
         assert r.status_code == 202, r.text
+    for w, h in SCREENS[::2]:  # rendered too, for whoever looks (not in docs)
+        pages[(w, h)].screenshot(path=str(tmp_path / f"line-{w}x{h}.png"))
     for size, m in measured.items():
         check_rule(m, size)
         outcomes = {(t["bay"], t["slot"]): t["outcome"] for t in m["tiles"]}
         assert outcomes[("bay-st-e2e-bay-1", "3")] == "FAIL", outcomes
         col = m["colours"]
         # normal: grey (idle, running, pass, the card)
-        for key in ("pass_ink", "pass_bg", "fixture_ok_ink", "idle_ink", "idle_border", "running_ink", "running_bg", "card_bg"):
+        for key in ("pass_ink", "pass_bg", "fixture_ok_ink", "idle_ink", "idle_border", "running_ink", "running_bg",
+                    "card_bg"):
             assert grey(col[key]), (size, key, col[key])
         # a person is needed: colour (a FAIL, the bay's fault and alarm, the fixture check due)
         for key in ("fail_bg", "faulted_bg", "fixture_bg", "alarm_bg"):
