@@ -244,6 +244,20 @@ def test_a_fail_slot_reads_in_plain_words_with_what_to_do(browser, line):
     assert page.errors == [] and line_page.errors == []
 
 
+def test_a_queued_plate_names_the_batch_queue_not_an_operator(browser, line):
+    base, _app, st = line
+    st.set_bay("A", state="running", operator="batch", recipe="standard", slots=[{"slot": 1, "serial": "NTARS-000601"}],
+               step={"index": 0, "count": 6, "label": "home"})
+    st.set_bay("B", state="running", operator="olga", slots=[{"slot": 1, "serial": "NTARS-000602"}],
+               step={"index": 0, "count": 6, "label": "home"})
+    page = page_for(browser, base, "quinn", width=1920, height=1080)
+    page.goto("/")
+    page.locator("#bay-st1-A >> text=From the batch queue").wait_for(timeout=3000)
+    assert "Operator batch" not in page.locator("#bay-st1-A").inner_text()
+    assert "Operator olga" in page.locator("#bay-st1-B .meta").inner_text()
+    assert page.errors == []
+
+
 def test_favicon_is_served_and_no_page_404s(browser, line):
     """/favicon.ico, asked for by browsers on every page (logged in or not), is a real icon; no page's load
     has a 404 in it."""

@@ -95,10 +95,13 @@ function bayCard(st, b, f) {
     inRun ? el("div", { class: "progress", role: "progressbar", "aria-valuemin": 0, "aria-valuemax": 100, "aria-valuenow": pct },
       el("div", { class: "bar", style: `width:${pct}%` }), el("span", { class: "pct" }, `${pct} %`)) : null,
     el("div", { class: "meta" },
-      el("span", {}, b.recipe ? `Recipe ${b.recipe}` : ""), el("span", {}, b.operator ? `Operator ${b.operator}` : ""),
+      el("span", {}, b.recipe ? `Recipe ${b.recipe}` : ""), el("span", {}, operatorText(b.operator)),
       el("span", { class: "run" }, b.run_uid ? `Run ${b.run_uid}` : "")),
     el("div", { class: "slots" }, (b.slots || []).map(s => slotCell(s, inRun))));
 }
+
+// The batch dispatcher starts queued plates as "batch" (web/batches.py): no person to name.
+function operatorText(who) { return who === "batch" ? "From the batch queue" : who ? `Operator ${who}` : ""; }
 
 // Columns of bay cards for n bays on a wide screen: the cards fill it, a bay's tiles stay wide enough to read.
 function columns(n) { return n <= 3 ? Math.max(1, n) : n <= 4 ? 2 : n <= 6 ? 3 : 4; }
