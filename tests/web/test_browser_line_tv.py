@@ -185,3 +185,46 @@ def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_pat
     for p in pages.values():
         assert p.errors == []
         p.context.close()
+
+
+WORDS = ["PASS", "FAIL", "ERROR", "ABORTED", "INTERRUPTED", "PASS", None, "PASS"]
+
+
+@pytest.fixture
+def four_bays(web_store):
+    from tests.web.live import live_dashboard
+    from tests.web.test_line_api import ScriptedStation, station_token
+
+    with live_dashboard(web_store) as (base, app):
+        st = ScriptedStation(base, station_token(app), bays=("bay-1", "bay-2", "bay-3", "bay-4"))
+        for b in st.bays:
+            st.set_bay(b, state="running", step={"index": 2, "count": 69, "label": "calibrate gyro-bias +z"},
+                       elapsed_s=20.0, expected_s=87.0, progress=0.2, operator="olga", recipe="nt-ars-standard",
+                       slots=[{"slot": i + 1, "serial": f"NTV{b[-1]}{i + 1:05d}", "outcome": o,
+                               **({"failure_code": "gyro.bias.x", "plain": "Gyroscope offset too large: 41.3 °/s, "
+                                   "limit ±15 °/s", "action": "retest once; if it fails again, scrap the unit"}
+                                  if o not in (None, "PASS") else {})} for i, o in enumerate(WORDS)])
+        st.report()
+        yield base
+        st.close()
+        app.state.hub.close()
+
+
+def test_four_bays_of_eight_keep_every_word_inside_its_tile(browser, four_bays):
+    """The layout the wall screen meets on a larger line (a scripted station: the tiles' words, not the engine):
+    four bays of 8 with every outcome word. Every word but INTERRUPTED keeps the rule's size; INTERRUPTED
+    shrinks to its tile (docs/dashboard.md) and stays inside it."""
+    for w, h in SCREENS:
+        _ctx, page = login(browser, four_bays, "quinn", "/", viewport={"width": w, "height": h})
+        wait_js(page, "document.querySelectorAll('.slot').length === 32", timeout=10_000)
+        m = page.evaluate(MEASURE)
+        scale = m["H"] / 1080
+        for t in m["tiles"]:
+            assert t["state_inside"] and t["serial_px"] >= SERIAL_PX * scale, ((w, h), t)
+            if t["outcome"] != "INTERRUPTED":
+                assert t["state_px"] >= STATE_PX * scale, ((w, h), t)
+        assert m["over"] == [] and not m["hscroll"], ((w, h), m["over"])
+        print((w, h), "INTERRUPTED", min(t["state_px"] for t in m["tiles"] if t["outcome"] == "INTERRUPTED"),
+              "vertical scroll", page.evaluate("document.documentElement.scrollHeight > innerHeight"))
+        assert page.errors == []
+        page.context.close()
