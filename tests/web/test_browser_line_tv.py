@@ -83,7 +83,7 @@ def grey(css: str | None) -> bool:
 @pytest.fixture(scope="module")
 def tv_line():
     with tempfile.TemporaryDirectory(prefix="ntars-tv-") as tmp, \
-            RealLine(Path(tmp), units=8, defects={"3": "gyro-bias"}, more_bays=MORE_BAYS) as stack:
+            RealLine(Path(tmp), units=8, defects={"3": "gyro-bias"}, more_bays=MORE_BAYS, speed=4.0) as stack:
         yield stack
 
 
@@ -126,7 +126,8 @@ def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_pat
         r = c.post("/api/v1/stations/st-e2e/bays/bay-3/commands", json={"type": "start", "serials": ABORTED})
         assert r.status_code == 202, r.text
         line.wait(lambda: hub_bay(line, "bay-3")["step"] is not None, 60, "bay-3 to run")
-        # the plate runs ~11 s at this speed: measure at once, the docs' picture, then abort it
+        # at speed 4 the plate runs at least 22 s of wall time (a slow host only makes it longer): time enough to
+        # measure the three pages and take the docs' picture, then abort it
         measured = {}
         for size, page in pages.items():
             wait_js(page, "document.querySelector('#bay-st-e2e-bay-3[data-state=running] .progress') && "
