@@ -13,6 +13,7 @@ the same serial port share the port and its lock, RTU having no transaction id).
 link is retried once on a fresh connection, then raises `GimbalLinkError`; so the bound on a dead link is
 about ``2 × (retries + 1) × timeout_s``. Retrying writes is safe because every write is idempotent: the
 driver turns relative moves into absolute targets itself instead of using the drive's relative operation.
+The links are station.devices.gimbal_link, a move in progress station.devices.gimbal_move.MoveStatus.
 """
 
 from __future__ import annotations
@@ -20,16 +21,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import os
-from collections.abc import AsyncIterator, Callable, Mapping
-from typing import Any, Protocol
-from urllib.parse import parse_qs, urlsplit
-
-from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
-from pymodbus.exceptions import ConnectionException, ModbusIOException
+from collections.abc import AsyncIterator, Mapping
 
 from station import clock as clk
 
+from .gimbal_link import _BUSES, ModbusClient, _Link, _link_for, _parse_url
+from .gimbal_move import MoveStatus
 from .gimbal_profile import (
     DEFAULT_PROFILE,
     MOVE_FIELDS,
@@ -53,225 +50,6 @@ __all__ = ["DEFAULT_PROFILE", "AxisStatus", "DriveProfile", "GimbalDriver", "Gim
 
 log = logging.getLogger(__name__)
 
-_BUSES: dict[tuple[asyncio.AbstractEventLoop, str], _Link] = {}  # shared serial buses, by loop and port
-
-
-class ModbusClient(Protocol):
-    """What the driver needs of a Modbus client: pymodbus' async TCP and serial clients, or a test's transport.
-    Requests return a response with `isError()` and, for reads, `registers`."""
-
-    @property
-    def connected(self) -> bool: ...
-
-    async def connect(self) -> bool: ...
-
-    def close(self) -> None: ...
-
-    async def read_holding_registers(self, address: int, *, count: int, device_id: int) -> Any: ...
-
-    async def write_register(self, address: int, value: int, *, device_id: int) -> Any: ...
-
-    async def write_registers(self, address: int, values: list[int], *, device_id: int) -> Any: ...
-
-
-class _Link:
-    """One Modbus connection (a TCP socket or a serial bus) and the lock that serialises its requests."""
-
-    def __init__(self, name: str, factory: Callable[..., ModbusClient], timeout_s: float) -> None:
-        self.name, self._factory, self._timeout_s = name, factory, timeout_s
-        self.lock = asyncio.Lock()
-        self.client: ModbusClient | None = None
-        self.refs = 0
-        self._stale = False  # an abandoned request may still be answered: reopen before the next one
-
-    async def open(self) -> None:
-        async with self.lock:
-            if self.client is None or not self.client.connected:
-                await self._reopen()
-
-    def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-            self.client = None
-
-    async def call(self, method: str, *args, **kw):
-        async with self.lock:
-            last: BaseException | None = None
-            for attempt in range(2):
-                try:
-                    if self.client is None or self._stale or not self.client.connected:
-                        if attempt or self.client is not None:
-                            log.warning("%s: reconnecting (%s)", self.name, last or "link down")
-                        await self._reopen()
-                    rr = await getattr(self.client, method)(*args, **kw)
-                except GimbalLinkError as exc:
-                    last = exc
-                    continue
-                except (ConnectionException, ModbusIOException, OSError) as exc:
-                    last, self._stale = exc, True
-                    continue
-                except asyncio.CancelledError:
-                    self._stale = True  # on RTU a late answer to this request would match the next one
-                    raise
-                if rr.isError():
-                    raise GimbalRequestError(f"{self.name}: {method}{args} unit {kw.get('device_id')}: {rr}")
-                return rr
-            raise GimbalLinkError(f"{self.name}: no answer after a reconnect: {last}") from last
-
-    async def _reopen(self) -> None:
-        self.close()
-
-        def on_connect(up: bool) -> None:
-            # pymodbus would let a request wait out its timeout on a socket the server closed: fail it now.
-            fut = getattr(client.ctx, "response_future", None)
-            if not up and fut is not None and not fut.done():
-                fut.set_exception(ConnectionException("connection lost"))
-
-        client = self._factory(trace_connect=on_connect)
-        try:
-            async with asyncio.timeout(self._timeout_s + 1.0):
-                ok = await client.connect()
-        except (TimeoutError, OSError) as exc:
-            client.close()
-            raise GimbalLinkError(f"{self.name}: cannot connect: {exc}") from exc
-        if not ok:
-            client.close()
-            raise GimbalLinkError(f"{self.name}: cannot connect")
-        self.client, self._stale = client, False
-
-
-def _parse_url(url: str) -> tuple[str, str, dict]:
-    """("tcp", url, {host, port}) or ("rtu", port path, serial settings); ValueError for anything else."""
-    u = urlsplit(url)
-    if u.scheme == "tcp":
-        return "tcp", url, {"host": u.hostname or "127.0.0.1", "port": u.port or 502}
-    path = u.netloc + u.path  # rtu:///dev/ttyS0 has the path; rtu://COM3 the netloc
-    if u.scheme != "rtu" or not path:
-        raise ValueError(f"gimbal URL must be tcp://HOST:PORT or rtu:///dev/PORT?baud=N, not {url!r}")
-    q = {k: v[-1] for k, v in parse_qs(u.query).items()}
-    return "rtu", path, {"port": path, "baudrate": int(q.get("baud", 115200)), "parity": q.get("parity", "N"),
-                         "bytesize": int(q.get("bytesize", 8)), "stopbits": int(q.get("stopbits", 1))}
-
-
-def _link_for(url: str, timeout_s: float, retries: int) -> tuple[_Link, str | None]:
-    """A new TCP link, or the shared link of a serial bus (with its registry key)."""
-    kind, name, params = _parse_url(url)
-    common = {**params, "timeout": timeout_s, "retries": retries, "reconnect_delay": 0}  # we reconnect
-    if kind == "tcp":
-        return _Link(name, lambda **kw: AsyncModbusTcpClient(**common, **kw), timeout_s), None
-    key = (asyncio.get_running_loop(), os.path.realpath(name))
-    if key not in _BUSES:  # the first driver's serial settings and timeouts hold for the bus
-        _BUSES[key] = _Link(f"rtu:{name}", lambda **kw: AsyncModbusSerialClient(**common, **kw), timeout_s)
-    return _BUSES[key], key[1]
-
-
-class MoveStatus:
-    """A move in progress (ophyd-style): ``await status.wait()`` returns the final `GimbalStatus` or raises
-    `GimbalFault` (alarm/e-stop on an axis; the other axes are then stopped), `MoveTimeout` (not arrived by
-    the deadline, e.g. a stall: the axes are stopped), `PositionError`, `MoveInterrupted` or
-    `GimbalLinkError`. Arrived means IN_POSITION and not MOVING on every axis, and the encoder within the
-    profile's tolerance of the target. `progress` is the fraction of the distance done (never decreases).
-    A stall ends as GimbalFault FOLLOWING_ERROR if the drive trips before the deadline, else MoveTimeout;
-    a move cut short without an alarm (a STOP from another client) also ends as MoveTimeout."""
-
-    def __init__(self, driver: GimbalDriver, targets: Mapping[str, float], starts: Mapping[str, float],
-                 timeout_s: float, t0: float | None = None) -> None:
-        self.targets, self._starts, self.timeout_s = dict(targets), dict(starts), timeout_s
-        self.done = self.success = False
-        self.exception: BaseException | None = None
-        self.progress = 0.0
-        self.last: GimbalStatus | None = None
-        self._driver, self._loop = driver, asyncio.get_running_loop()
-        # elapsed_s counts from before the first START; the deadline from the last START's answer, so a slow
-        # request (or a stalled process, many simulated seconds at 20×) does not eat the motion's margin.
-        now = driver.clock.now()
-        self._t0, self._t1 = now if t0 is None else t0, None
-        self._deadline = now + timeout_s
-        self._stop_reason: GimbalError | None = None
-        self._wake = asyncio.Event()
-        self._callbacks: list[Callable[[MoveStatus], None]] = []
-        self._task = asyncio.create_task(self._run(), name=f"gimbal move {self.targets}")
-
-    @property
-    def elapsed_s(self) -> float:
-        """Drive seconds since START (until done)."""
-        return (self._driver.clock.now() if self._t1 is None else self._t1) - self._t0
-
-    async def wait(self) -> GimbalStatus:
-        await asyncio.shield(self._task)  # a cancelled waiter leaves the move watched
-        if self.exception is not None:
-            raise self.exception
-        assert self.last is not None
-        return self.last
-
-    def add_callback(self, fn: Callable[[MoveStatus], None]) -> None:
-        """Call fn(status) once the move is done (at once if it already is)."""
-        if self.done:
-            fn(self)
-        else:
-            self._callbacks.append(fn)
-
-    def interrupt(self, reason: GimbalError) -> None:
-        """End the watch with `reason` at the next poll, without touching the drives."""
-        self._stop_reason = self._stop_reason or reason
-        self._wake.set()
-
-    async def _run(self) -> None:
-        d = self._driver
-        try:
-            while True:
-                polled_at = d.clock.now()  # judge the deadline by when the status was asked for
-                sts = {a: await d.read_axis(a) for a in self.targets}
-                self.last = GimbalStatus(sts)
-                if self._stop_reason is not None:
-                    raise self._stop_reason
-                for st in sts.values():
-                    if st.faulted:
-                        raise GimbalFault.from_status(st)
-                self._update_progress(sts)
-                if all(st.arrived for st in sts.values()):
-                    self._verify(sts)
-                    self.progress = 1.0
-                    return
-                if polled_at >= self._deadline:
-                    raise MoveTimeout(f"move to {self.targets} not done after {self.elapsed_s:.3f} s "
-                                      f"(timeout {self.timeout_s:.3f} s): {sts}")
-                with contextlib.suppress(TimeoutError):
-                    await clk.wait_for(d.clock, self._wake.wait(), d.poll_s)
-        except Exception as exc:
-            self.exception = exc
-            if isinstance(exc, GimbalFault | MoveTimeout | PositionError):
-                # a pair must not go on with one axis faulted; a latched axis has halted already and
-                # gets nothing (a command to it could overwrite the alarm code that says why it stopped)
-                log.warning("gimbal move failed (%s): stopping the unlatched of %s", exc, list(self.targets))
-                await d.stop_unlatched(self.targets)
-        finally:
-            self._t1 = d.clock.now()
-            self.done, self.success = True, self.exception is None
-            d._moves.discard(self)
-            for fn in self._callbacks:
-                try:
-                    fn(self)
-                except Exception:
-                    log.exception("move status callback failed")
-
-    def _update_progress(self, sts: Mapping[str, AxisStatus]) -> None:
-        total = sum(abs(self.targets[a] - self._starts[a]) for a in sts)
-        if total <= 0:
-            return
-        done = 0.0
-        for a, st in sts.items():
-            span = self.targets[a] - self._starts[a]
-            if span:
-                done += abs(span) * min(1.0, max(0.0, (st.position - self._starts[a]) / span))
-        self.progress = max(self.progress, done / total)
-
-    def _verify(self, sts: Mapping[str, AxisStatus]) -> None:
-        tol = self._driver.profile.tolerance_deg
-        for a, st in sts.items():
-            if abs(st.position - self.targets[a]) > tol:
-                raise PositionError(f"{a} axis ended at {st.position:.4f}°, target {self.targets[a]:.4f}° "
-                                    f"(tolerance {tol}°)")
 
 
 class GimbalDriver:
