@@ -10,18 +10,8 @@ import numpy as np
 import serial
 
 from station.protocol.framing import Frame, FrameParser, encode_frame
-from station.protocol.messages import (
-    CalData,
-    CalResultEvent,
-    Cmd,
-    Content,
-    Event,
-    Identity,
-    Resp,
-    SampleBlock,
-    Status,
-    StreamStart,
-)
+from station.protocol.messages import CalData, CalResultEvent, Cmd, Content, Event, Identity, Resp, Status, StreamStart
+from station.protocol.samples import SampleBlock
 
 
 class UnitClient:

@@ -9,7 +9,8 @@ import logging
 
 import numpy as np
 
-from station.protocol.messages import TICK_HZ, SampleBlock, SampleRun, sample_dtype
+from station.protocol.messages import TICK_HZ
+from station.protocol.samples import SampleBlock, SampleRun, sample_dtype
 
 log = logging.getLogger(__name__)
 _WRAP = 1 << 32  # ticks are u32 on the wire

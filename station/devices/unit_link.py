@@ -18,16 +18,8 @@ from station import clock as clk
 from station.devices.port_lock import PortInUse, PortLock
 from station.devices.stream_buffer import StreamBuffer
 from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, Frame, FrameParser, encode_frame
-from station.protocol.messages import (
-    CalResultEvent,
-    Cmd,
-    Event,
-    Identity,
-    MessageError,
-    Nak,
-    SampleBlock,
-    decode_samples,
-)
+from station.protocol.messages import CalResultEvent, Cmd, Event, Identity, MessageError, Nak
+from station.protocol.samples import SampleBlock, decode_samples
 
 log = logging.getLogger(__name__)
 POLL_S = 0.002  # wall-clock read poll period

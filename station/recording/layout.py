@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from station.protocol.messages import ACCEL_LSB_G, CAL_FIELDS, GYRO_LSB_DPS, TEMP_LSB_C, Content, sample_dtype
+from station.protocol.messages import ACCEL_LSB_G, CAL_FIELDS, GYRO_LSB_DPS, TEMP_LSB_C, Content
+from station.protocol.samples import sample_dtype
 
 # ---- topics (a descriptor's name; its MCAP topic adds a leading /) ---------------------------------------
 SAMPLES, WINDOWS, CALIBRATION, LINK = "samples", "windows", "calibration", "link"

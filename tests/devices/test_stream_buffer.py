@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from station.devices.stream_buffer import StreamBuffer
-from station.protocol.messages import Content, SampleBlock, sample_dtype
+from station.protocol.messages import Content
+from station.protocol.samples import SampleBlock, sample_dtype
 
 RAW = int(Content.RAW)
 

@@ -13,7 +13,8 @@ from fixtures.bay import BaySettings, SimBay
 from fixtures.unit import sim_unit
 from station.devices.unit import ALL_CONTENT, UnitDriver
 from station.protocol.framing import FrameParser
-from station.protocol.messages import Content, Event, SampleBlock
+from station.protocol.messages import Content, Event
+from station.protocol.samples import SampleBlock
 from tests.simclient import UnitClient
 
 pytestmark = pytest.mark.timeout(90)

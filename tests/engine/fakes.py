@@ -30,11 +30,10 @@ from station.protocol.messages import (
     Identity,
     Led,
     Nak,
-    SampleBlock,
     Status,
     StatusFlag,
-    sample_dtype,
 )
+from station.protocol.samples import SampleBlock, sample_dtype
 
 CAPTURE_TICKS = 1000  # the firmware's capture: 2 s at 500 Hz
 FEED_WALL_S = 0.005  # how often a streaming fake unit hands its new samples to its buffer

@@ -23,13 +23,12 @@ from station.protocol.messages import (
     Nak,
     NakInfo,
     Resp,
-    SampleBlock,
     Status,
     StatusFlag,
     StreamStart,
     pack_u32,
-    sample_dtype,
 )
+from station.protocol.samples import SampleBlock, sample_dtype
 
 
 @dataclass(frozen=True)

@@ -9,17 +9,8 @@ import numpy as np
 import pytest
 
 from station.protocol.framing import Frame, FrameParser, encode_frame
-from station.protocol.messages import (
-    CalData,
-    CalResultEvent,
-    Event,
-    Identity,
-    NakInfo,
-    Resp,
-    SampleBlock,
-    Status,
-    StreamStart,
-)
+from station.protocol.messages import CalData, CalResultEvent, Event, Identity, NakInfo, Resp, Status, StreamStart
+from station.protocol.samples import SampleBlock
 from tests.protocol.gen_golden import dump
 from tests.protocol.golden import VECTORS, Golden
 

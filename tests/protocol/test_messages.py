@@ -21,14 +21,12 @@ from station.protocol.messages import (
     Identity,
     MessageError,
     NakInfo,
-    SampleBlock,
     Status,
     StreamStart,
-    max_block,
     pack_u32,
-    sample_dtype,
     unpack_u8,
 )
+from station.protocol.samples import SampleBlock, max_block, sample_dtype
 
 pytestmark = pytest.mark.timeout(120)
 

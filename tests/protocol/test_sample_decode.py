@@ -10,15 +10,8 @@ import pytest
 
 from station.devices.stream_buffer import StreamBuffer
 from station.protocol.framing import Frame, FrameParser, encode_frame
-from station.protocol.messages import (
-    Event,
-    MessageError,
-    Resp,
-    SampleBlock,
-    decode_samples,
-    encode_sample_frames,
-    sample_dtype,
-)
+from station.protocol.messages import Event, MessageError, Resp
+from station.protocol.samples import SampleBlock, decode_samples, encode_sample_frames, sample_dtype
 
 pytestmark = pytest.mark.timeout(120)
 WRAP = 1 << 32
