@@ -62,7 +62,8 @@ async def characterise_sim(fixture_seed: int, speed: float, seed: int, units: in
     """The fixture model `station fixture characterise` finds on the simulated fixture `fixture_seed` with
     `units` reference units (slots 1..units), and its errors against the simulator's truth."""
     from station.calib.fixture_fit import characterise
-    from station.fixture_run import Session, characterisation_captures, model_document
+    from station.fixture_run import characterisation_captures, model_document
+    from station.fixture_session import Session
 
     slots = list(range(units))
     async with Session(_sim_args(fixture_seed, speed, seed, units), slots) as s:

@@ -15,7 +15,6 @@ MAX_LINES = 400
 OVER_LIMIT = {
     "db/queries.py",
     "station/service/bay.py",
-    "station/fixture_run.py",
     "station/engine/unit_steps.py",
 }
 
