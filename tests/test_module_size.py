@@ -13,7 +13,6 @@ MAX_LINES = 400
 
 # Still over the limit on 2026-12-17, each to be split (issue 14); remove an entry with its split.
 OVER_LIMIT = {
-    "db/queries.py",
     "station/engine/unit_steps.py",
 }
 

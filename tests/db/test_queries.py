@@ -12,7 +12,8 @@ import pytest
 
 from db.cli import main as cli_main
 from db.export import export_csv, export_json
-from db.queries import RunFilter, failure_pareto, find_runs, measurement_stats, parameter_stats, yields
+from db.queries import RunFilter, failure_pareto, find_runs, yields
+from db.stats import measurement_stats, parameter_stats
 from station.recipes.words import explain
 from tests.db.helpers import T0, make_record
 

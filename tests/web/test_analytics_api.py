@@ -7,7 +7,7 @@ import statistics
 
 import pytest
 
-from db.queries import cpk as cpk_of
+from db.stats import cpk as cpk_of
 from tests.web import records_data as rd
 from tests.web.conftest import session
 from tests.web.records_data import BAD_CODE, BAD_UNIT, FAIL_CODE, FAILING

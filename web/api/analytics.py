@@ -10,6 +10,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, HTTPException, Query, Request
 
 from db import queries as q
+from db import stats
 from db import web_queries as wq
 from web.api.records import Name64, utc
 from web.quality import physical_bounds, quantities
@@ -112,7 +113,7 @@ def control_chart(request: Request, name: Name, p: Analyst,
                               (limits["high"] is not None and v > limits["high"])
     return {"window": _window_json(f), "table": table, "name": name, "source": source, "points": pts,
             "truncated": truncated, "n": len(pts), "mean": mean, "sigma": sigma, "ucl": ucl, "lcl": lcl,
-            "bounds": bounds, "limits": limits, "cpk": q.cpk(mean, sigma, limits["low"], limits["high"])}
+            "bounds": bounds, "limits": limits, "cpk": stats.cpk(mean, sigma, limits["low"], limits["high"])}
 
 
 @router.get("/histogram", summary="Histogram of one parameter's or measurement's values, with the limits")
@@ -127,7 +128,7 @@ def histogram(request: Request, name: Name, p: Analyst, table: Table = "paramete
     mean, sigma = wq.mean_sigma(values)
     return {"window": _window_json(f), "table": table, "name": name, "source": source, "n": len(values),
             "truncated": truncated, "mean": mean, "sigma": sigma, "limits": limits, **wq.histogram(values, bins),
-            "cpk": q.cpk(mean, sigma, limits["low"], limits["high"])}
+            "cpk": stats.cpk(mean, sigma, limits["low"], limits["high"])}
 
 
 @router.get("/cpk", summary="n, mean, σ, min, max and Cpk of every parameter and measurement in the window; "
@@ -136,6 +137,6 @@ def cpk_table(request: Request, p: Analyst, since: Since = None, until: Until = 
               station: Name64 = None, recipe: Name64 = None) -> dict[str, Any]:
     f = window(since, until, station, recipe)
     with request.app.state.store.engine.connect() as conn:
-        params, meas = q.parameter_stats(conn, f), q.measurement_stats(conn, f)
+        params, meas = stats.parameter_stats(conn, f), stats.measurement_stats(conn, f)
     return {"window": _window_json(f), "quantities": quantities(params, meas), "parameters": params,
             "measurements": meas}
