@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import multiprocessing
-import os
-import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -15,33 +12,33 @@ from concurrent.futures.process import BrokenProcessPool
 import numpy as np
 
 from station import analysis
-from station.analysis import FACE_PHASES
 from station.clock import deadline_passed, hold
 from station.devices.gimbal_profile import GimbalLatched
-from station.devices.stream_buffer import concat_records
 from station.devices.unit import UnitError, UnitPortInUse, UnitTimeout
-from station.engine import documents as docs
+from station.engine.analysis_pool import (  # shared_analysis_pool is looked up here (tests replace it)
+    ANALYSIS_HOLD_WALL_S,
+    _discard_shared_pool,
+    shared_analysis_pool,
+)
 from station.engine.control import RunInterrupted
-from station.engine.plan import FILTER_SETTLE_S, Calibrate, VerifyPose, VerifyTurn
+from station.engine.plan import FILTER_SETTLE_S, VerifyPose, VerifyTurn
 from station.engine.slots import UnitSlot
-from station.engine.worker_init import worker_init
-from station.protocol.messages import FACES, TICK_HZ, CalResult, Cmd, Content, Event, Resp
-from station.recording import layout
+from station.engine.unit_calibrate import CalibrateSteps
+from station.engine.unit_documents import UnitDocuments, _fmt, _values, _window_dict, link_summary
+from station.protocol.messages import TICK_HZ, Content
 from station.results import Outcome, Parameter, first_failure, judge
 
 log = logging.getLogger(__name__)
 STREAM_CONTENT = Content.RAW | Content.CAL | Content.EULER
 CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for its last samples
-PAGE_TICKS = 50  # unit ticks (0.1 s) of samples per document page at least
 # The unit's attitude filter follows a change of its input with a 0.27 s time constant (docs/simulator.md). A
 # calibration step changes the correction in place, without any motion: the last face of pass 2 installs the
 # gravity matrix, which moves the level angles by the chip's tilt (up to about 2.5°). A verification window must
 # not open before the filter has caught up: 1.5 s (5.6 τ) leaves 0.4 % of the step at the window's start, i.e.
 # below 0.002° in its 2 s mean, where a window opened at once would carry about 12 % of it.
-ANALYSIS_HOLD_WALL_S = 120.0  # a simulated world waits this long at most for one unit's analysis
 
 
-class UnitSteps:
+class UnitSteps(CalibrateSteps, UnitDocuments):
     def __init__(self, engine) -> None:
         self.e = engine
         self._pool: ProcessPoolExecutor | None = None
@@ -159,103 +156,6 @@ class UnitSteps:
         self._boots[slot.slot] = drv.boots
         await drv.stream_start(self.e.plan.stream_rate_hz, int(STREAM_CONTENT))
         self._emit(slot, "calibration", [{"which": "previous", **slot.previous_cal}])
-
-    # ---- calibration ---------------------------------------------------------------------------------
-    @property
-    def fixture(self):
-        """The case-frame run's station.fixture_use.FixtureUse; None when the plan calibrates in the fixture
-        frame (today's behaviour)."""
-        return getattr(self.e, "fixture", None)
-
-    async def calibrate(self, step: Calibrate) -> None:
-        pose = None
-        if step.phase in FACE_PHASES:  # pass 2's true gravity comes from the fixture model at this pose
-            status = await self.e.gimbal.read()
-            pose = (status.outer.position, status.inner.position)
-        await self._each(lambda s: self._calibrate_one(s, step, pose))
-        if step.phase == "face-pass2" and self.fixture is not None:
-            done = [s for s in self.active if s.written_cal is None and _pass2_complete(s)]
-            await self._each(self._write_case_cal, done)
-
-    async def _calibrate_one(self, slot: UnitSlot, step: Calibrate, pose=None) -> None:
-        for attempt in range(2):
-            ev = await slot.driver.calibrate()
-            window = analysis.Window("calibrate", ev.first_tick, ev.first_tick + max(ev.count, 1) - 1,
-                                     phase=step.phase, face=step.face, result=ev.result, pose=pose)
-            slot.windows.append(window)
-            self._emit(slot, "windows", [_window_dict(window)])
-            if ev.result == CalResult.OK:
-                if step.face and ev.detail < len(FACES) and FACES[ev.detail] != step.face:
-                    slot.fail(Outcome.FAIL, "FACE_MISMATCH", f"{step.phase}: the recipe put {step.face} up "
-                              f"but the unit saw {FACES[ev.detail]} (mounted wrongly in its slot?)")
-                return
-            if ev.result == CalResult.MOVED and attempt == 0:
-                continue  # a knock during the capture: capture again, once
-            if self._rebooted(slot):
-                return
-            name = CalResult(ev.result).name if ev.result in CalResult._value2member_map_ else str(ev.result)
-            where = f"{step.phase} {step.face or ''}".strip()
-            if ev.result == CalResult.MOVED and (noisy := await self._noise_behind_moved(slot)) is not None:
-                slot.measurements.append(noisy)  # the record and the plain words carry its numbers
-                self._emit(slot, "measurements", [noisy.to_dict()])
-                slot.fail(Outcome.FAIL, noisy.name, f"{where}: the unit rejected the capture as moved twice, "
-                          f"and its samples are too noisy: {noisy.name} = {_fmt(noisy.value)} {noisy.unit} is "
-                          f"outside [{_fmt(noisy.low)}, {_fmt(noisy.high)}]")
-                return
-            slot.fail(Outcome.FAIL, f"CAL_{name}", f"{where}: the unit rejected the calibration command "
-                      f"({name.lower().replace('_', ' ')})")
-            return
-
-    async def _noise_behind_moved(self, slot: UnitSlot):
-        """The failing noise measurement when the rejected captures' own samples explain the rejections."""
-        moved = [w for w in slot.windows if w.kind == "calibrate" and w.result == CalResult.MOVED][-2:]
-        await self._wait_for_ticks({slot.slot: moved[-1].last_tick})
-        if not slot.active:
-            return None
-        return analysis.noise_behind_rejections(self.recording(slot), moved, self.e.plan.limits)
-
-    async def _write_case_cal(self, slot: UnitSlot) -> None:
-        """After the firmware's pass 2: the host's case-frame gravity matrix from the same captures and the
-        model's true orientations, written to the unit's RAM (so verification sees it and SAVE stores it) and
-        read back."""
-        last = max(w.last_tick for w in slot.windows if w.kind == "calibrate")
-        await self._wait_for_ticks({slot.slot: last})
-        drv = slot.driver
-        slot.unit_cal = _values(await drv.get_cal(0))  # the firmware's own set, fixture frame
-        self._emit(slot, "calibration", [{"which": "unit", **slot.unit_cal}])
-        rec = self.recording(slot)
-        try:
-            g = await self._off_loop(analysis.case_gravity_matrix, rec)
-        except (ValueError, KeyError, np.linalg.LinAlgError) as exc:
-            # failed after judging, so a reason the analysis finds (a lost capture, say) is the one that counts
-            slot.case_error = f"the case-frame gravity matrix cannot be computed: {exc}"
-            return
-        want = {**slot.unit_cal, "accel_matrix": g}
-        await drv.unlock()
-        await drv.set_cal(want)
-        back = _values(await drv.get_cal(0))
-        if not all(np.array_equal(np.float32(back[k]), np.float32(v)) for k, v in want.items()):
-            slot.fail(Outcome.FAIL, "CASE_FRAME", "the unit did not take the case-frame calibration "
-                      "(read back differs from what was written)")
-            return
-        slot.written_cal = back
-        st = await drv.status()
-        slot.cal_written_tick = drv.samples.unwrap(st.tick)
-        self._emit(slot, "calibration", [{"which": "case", **back}])
-
-    async def _off_loop(self, fn, *args):
-        """Seconds of numpy in the analysis worker (in a thread its GIL would starve the other units' links).
-        Held like the judging's analysis: the host's computing takes no simulated time, or a simulated world
-        would run on meanwhile by the host's load (at load 10, up to 3 % of the cycle)."""
-        with hold(self.e.clock, max_wall_s=ANALYSIS_HOLD_WALL_S):
-            if self._pool is not None:
-                try:
-                    return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
-                except BrokenProcessPool as exc:
-                    log.warning("analysis worker unusable (%s); analysing in a thread", exc)
-                    _discard_shared_pool(self._pool)
-                    self._pool = None
-            return await asyncio.to_thread(fn, *args)
 
     # ---- verification captures -----------------------------------------------------------------------
     async def verify_pose(self, step: VerifyPose) -> None:
@@ -433,135 +333,9 @@ class UnitSteps:
             await drv.close()
             slot.opened = False
 
-    # ---- documents -----------------------------------------------------------------------------------
-    def _describe(self, slot: UnitSlot) -> None:
-        if slot.name in self._described:
-            return
-        self._described.add(slot.name)
-        for topic, keys in layout.UNIT_TOPICS.items():
-            name = f"unit/{slot.name}/{topic}"
-            self.e.bus.emit(docs.Descriptor(name, name, keys, source=slot.port))
-
-    def _emit_result(self, slot: UnitSlot) -> None:
-        self._reported.add(slot.name)
-        self._emit(slot, "result", [{"outcome": slot.outcome, "failure_code": slot.failure_code,
-                                     "failure_message": slot.failure_message, "slot": slot.slot}])
-
-    def _emit(self, slot: UnitSlot, topic: str, events: list[dict]) -> None:
-        if not events:
-            return
-        keys = sorted({k for ev in events for k in ev})
-        data = {k: [ev.get(k) for ev in events] for k in keys}
-        self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/{topic}", [self.e.now()] * len(events), data))
-
-    def emit_samples(self, slot: UnitSlot, samples: np.ndarray) -> None:
-        """Samples to the run's documents in pages of at least PAGE_TICKS of unit time: the recorder's cost
-        is mostly per page, and the pump's 20 ms would make five times as many. `flush_samples` sends the rest."""
-        if slot.tick_offset is None:  # put the unit's ticks on the run's clock, once
-            slot.tick_offset = self.e.now() - int(samples["tick"][-1]) / TICK_HZ
-        held = self._held_samples.setdefault(slot.slot, [])
-        held.append(samples)
-        if int(samples["tick"][-1]) - int(held[0]["tick"][0]) >= PAGE_TICKS:
-            self._emit_held(slot)
-
-    def flush_samples(self) -> None:
-        for slot in self.e.slots:
-            self._emit_held(slot)
-
-    def _emit_held(self, slot: UnitSlot) -> None:
-        held = self._held_samples.pop(slot.slot, None)
-        if not held:
-            return
-        samples = concat_records(held)
-        t = samples["tick"] / TICK_HZ + slot.tick_offset
-        data = {name: samples[name] for name in samples.dtype.names}  # arrays: the recorder takes columns
-        self.e.bus.emit(docs.EventPage(f"unit/{slot.name}/samples", t, data))
-
-    def emit_io(self, slot: UnitSlot, direction: str, ftype: int, seq: int, payload: bytes) -> None:
-        name = next((e(ftype).name for e in (Cmd, Resp, Event) if ftype in e._value2member_map_), f"0x{ftype:02x}")
-        self.e.bus.emit(docs.EventPage(layout.IO, [self.e.now()], {
-            "serial": [slot.name], "direction": [direction], "frame": [name], "seq": [seq],
-            "payload": [payload.hex()]}))
-
-    def emit_gimbal(self, status) -> None:
-        o, i = status.outer, status.inner
-        self.e.bus.emit(docs.EventPage("gimbal", [self.e.now()], {
-            "outer": [o.position], "inner": [i.position], "outer_target": [o.commanded],
-            "inner_target": [i.commanded], "outer_status": [o.status_word], "inner_status": [i.status_word]}))
-
-
-_shared_pool: ProcessPoolExecutor | None = None
-_shared_lock = threading.Lock()
-
-
-def shared_analysis_pool() -> ProcessPoolExecutor:
-    """The process's analysis worker: in a thread the analysis would fight the event loop for the GIL. Spawned
-    (never forked: the station has threads) once and warmed, then shared by every run and bay of the process:
-    spawning one per run cost each start a second of CPU (numpy and scipy imports), which on a loaded
-    two-core machine starved the bays' first commands."""
-    global _shared_pool
-    with _shared_lock:
-        if _shared_pool is None:
-            # the worker is spawned by this thread (at the first submit): a death signal tied to a thread that
-            # may end before the process would kill a live station's worker, so only the main thread's asks
-            on_main = threading.current_thread() is threading.main_thread()
-            _shared_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                               initializer=worker_init, initargs=(os.getpid(), on_main))
-            _shared_pool.submit(_warm_up)
-        return _shared_pool
-
-
-def shutdown_analysis_pool() -> None:
-    """End the process's analysis worker (a test or an embedding program that must leave no process)."""
-    with _shared_lock:
-        pool = _shared_pool
-    if pool is not None:
-        _discard_shared_pool(pool)
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _discard_shared_pool(pool) -> None:
-    global _shared_pool
-    with _shared_lock:
-        if _shared_pool is pool:
-            _shared_pool = None
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _warm_up() -> None:
-    import station.analysis  # noqa: F401  (numpy and scipy load now, not at SAVE)
-
-
-def link_summary(drv) -> dict:
-    """The link's health in the recording's terms (layout.LINK_KEYS)."""
-    st = drv.link_stats()
-    return {"frames": st["frames"], "crc_errors": st["crc_errors"], "gaps": st["sample_gaps"],
-            "expected": st["records"] + st["sample_gaps"]}
-
-
-def _values(cal) -> dict:
-    return {k: list(v) for k, v in cal.values.items()}
-
-
-def _window_dict(w: analysis.Window) -> dict:
-    from dataclasses import asdict
-
-    return {k: v for k, v in asdict(w).items()}
-
-
-def _fmt(v) -> str:
-    return "—" if v is None else f"{v:.6g}"
-
-
 def _filter_settled_tick(slot: UnitSlot) -> int:
     """The first tick at which the unit's attitude filter has settled after its last calibration command."""
     last = max((w.last_tick for w in slot.windows if w.kind == "calibrate"), default=None)
     if slot.cal_written_tick is not None:  # the case-frame set written after pass 2 is a step of its own
         last = max(last or -1, slot.cal_written_tick)
     return -1 if last is None else last + 1 + round(FILTER_SETTLE_S * TICK_HZ)
-
-
-def _pass2_complete(slot: UnitSlot) -> bool:
-    ok = [w for w in slot.windows if w.kind == "calibrate" and w.phase == "face-pass2"
-          and w.result in (None, int(CalResult.OK))]
-    return len(ok) >= len(FACES)

@@ -173,7 +173,7 @@ class RealLine:
 
 def _end_analysis_worker() -> None:
     """The engine keeps one analysis process for the life of the process; a test stack must not leave it."""
-    from station.engine.unit_steps import shutdown_analysis_pool
+    from station.engine.analysis_pool import shutdown_analysis_pool
 
     shutdown_analysis_pool()
 
