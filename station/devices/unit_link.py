@@ -21,7 +21,7 @@ from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, Frame, FrameParser, 
 from station.protocol.messages import CalResultEvent, Cmd, Event, Identity, MessageError, Nak
 from station.protocol.samples import SampleBlock, decode_samples
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("station.devices.unit")  # the driver's logger, as before the split
 POLL_S = 0.002  # wall-clock read poll period
 READ_BUDGET = 1 << 18  # bytes taken per wake-up at most
 LINK_MIN_WALL_S = 2.0  # a stream silent this long in wall time is a lost link, however fast the simulation
