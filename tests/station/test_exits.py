@@ -36,10 +36,10 @@ def sim():
     s.stop()
 
 
-def station_run(data: Path, *args: str) -> subprocess.Popen:
+def station_run(data: Path, *args: str, speed: str = SPEED) -> subprocess.Popen:
     err = open(data.parent / f"{data.name}.stderr", "wb")  # noqa: SIM115 - the child's stderr, read after
     out = open(data.parent / f"{data.name}.stdout", "wb")  # noqa: SIM115
-    p = subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--speed", SPEED,
+    p = subprocess.Popen([str(BIN / "station"), "run", "--recipe", str(STANDARD), "--speed", speed,
                           "--data-dir", str(data), *args], stdout=out, stderr=err, start_new_session=True)
     err.close()
     out.close()
@@ -128,14 +128,23 @@ def test_a_killed_run_is_recorded_and_its_units_rebooted_at_the_next_start(sim, 
     assert not any(f & (StatusFlag.RAM_DIRTY | StatusFlag.STREAMING) for f in after), after
 
 
-def test_a_second_ctrl_c_hurries_but_records_every_unit_without_a_traceback(sim, tmp_path):
-    data = tmp_path / "data"
-    p = station_run(data, *sim.args(), "--json")
+@pytest.fixture
+def slow_sim():
+    """At speed 2 the cleanup after an abort (the units restored, the gimbal parked) takes seconds of wall time,
+    so the second Ctrl-C lands inside it however loaded the host is; at speed 10 it could come too late."""
+    s = Sim(2, "2", transport="pty")
+    yield s
+    s.stop()
+
+
+def test_a_second_ctrl_c_hurries_but_records_every_unit_without_a_traceback(slow_sim, tmp_path):
+    sim, data = slow_sim, tmp_path / "data"
+    p = station_run(data, *sim.args(), "--json", speed="2")
     try:
         wait_for(lambda: calibrating(data), 90, "the first calibration step", p)
-        time.sleep(1.0)
+        time.sleep(0.5)
         os.killpg(p.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group, the worker too
-        time.sleep(0.3)
+        wait_for(lambda: "aborting" in (tmp_path / "data.stderr").read_text() or None, 30, "the abort", p)
         os.killpg(p.pid, signal.SIGINT)
         rc = p.wait(60)
         wait_for(lambda: not group(p.pid) or None, 30, "the station's children to exit")
