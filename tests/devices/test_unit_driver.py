@@ -32,13 +32,17 @@ SCALE = 5  # the driver's time_scale: below the bay's speed, so timeouts keep sl
 
 
 @contextlib.asynccontextmanager
-async def bay_and_driver(speed: float = SPEED, **kw) -> AsyncIterator[tuple[SimBay, UnitDriver]]:
+async def bay_and_driver(speed: float = SPEED, world_clock: bool = False,
+                         **kw) -> AsyncIterator[tuple[SimBay, UnitDriver]]:
     settings = {k: kw.pop(k) for k in ("defects", "transport") if k in kw}
     async with SimBay(BaySettings(units=kw.pop("units", 1), speed=speed, **settings)) as bay:
-        kw.setdefault("time_scale", SCALE)
-        # the fine-grained timing tests below want the driver's short floors, not the station's patient ones
-        kw.setdefault("min_wall_s", 0.02)
-        kw.setdefault("link_min_wall_s", 0.02)
+        if world_clock:  # as the station runs a simulated bay: the world's time, the station's patient floors
+            kw["clock"] = bay.clock
+        else:
+            kw.setdefault("time_scale", SCALE)
+            # the fine-grained timing tests below want the driver's short floors, not the station's patient ones
+            kw.setdefault("min_wall_s", 0.02)
+            kw.setdefault("link_min_wall_s", 0.02)
         async with UnitDriver(bay.units[kw.pop("slot", 0)].port.path, **kw) as drv:
             yield bay, drv
 
@@ -204,7 +208,8 @@ async def test_reboot_waits_for_the_boot_event() -> None:
 
 
 async def test_socket_transport() -> None:
-    async with bay_and_driver(transport="socket") as (bay, drv):
+    # a transport test, not a timing one: on the world's clock, a loaded host cannot make the capture "late"
+    async with bay_and_driver(transport="socket", world_clock=True) as (bay, drv):
         assert drv.port.startswith("socket://")
         assert (await drv.identify()).serial == bay.units[0].serial
         await drv.stream_start(500, int(Content.CAL))
