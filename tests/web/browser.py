@@ -44,6 +44,15 @@ def screenshots_wanted() -> bool:
     return os.environ.get("NTARS_SCREENSHOTS") == "1"
 
 
+def shots_dir(tmp_path: Path) -> Path:
+    """Where a test's screenshots go: docs/screenshots when NTARS_SCREENSHOTS=1, else the test's temporary
+    directory (the page is still rendered and shot)."""
+    if screenshots_wanted():
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        return SCREENSHOTS
+    return tmp_path
+
+
 def post_disposition_from_page(page, run_id: str, kind: str = "scrap",
                                justification: str = "operator tries anyway") -> int:
     """What the disposition form would send, sent from the page's own session (cookie and CSRF header):

@@ -10,7 +10,7 @@ import httpx
 import pytest
 
 from station.recipes.words import explain, explain_dict
-from tests.web.browser import SCREENSHOTS, screenshots_wanted
+from tests.web.browser import shots_dir
 from tests.web.live import live_dashboard, password_of
 from tests.web.test_line_api import ScriptedStation, station_token
 
@@ -36,10 +36,7 @@ def shot_path(tmp_path: Path, name: str) -> Path:
     rendered). docs' line.png and operator.png come from the real station (test_browser_line_tv.py,
     test_browser_e2e.py); the scripted
     station here gives the picture of a faulted bay."""
-    if screenshots_wanted():
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        return SCREENSHOTS / name
-    return tmp_path / name
+    return shots_dir(tmp_path) / name
 
 
 def page_for(browser, base: str, user: str, width: int = 1600, height: int = 1000):

@@ -16,7 +16,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.web.browser import SCREENSHOTS, screenshots_wanted, wait_js
+from tests.web.browser import shots_dir, wait_js
 from tests.web.live import password_of
 from tests.web.test_browser_e2e import RealLine, login
 
@@ -133,7 +133,7 @@ def test_line_screen_reads_at_three_metres_on_every_tv(browser, tv_line, tmp_pat
             wait_js(page, "document.querySelector('#bay-st-e2e-bay-3[data-state=running] .progress') && "
                           "document.querySelector('#bay-st-e2e-bay-1 .outcome-FAIL')", timeout=10_000)
             measured[size] = page.evaluate(MEASURE)
-        pages[(1920, 1080)].screenshot(path=str((SCREENSHOTS if screenshots_wanted() else tmp_path) / "line.png"))
+        pages[(1920, 1080)].screenshot(path=str(shots_dir(tmp_path) / "line.png"))
         r = c.post("/api/v1/stations/st-e2e/bays/bay-3/commands", json={"type": "abort", "reason": "wrong plate"})
         assert r.status_code == 202, r.text
     for w, h in SCREENS[::2]:  # rendered too, for whoever looks (not in docs)

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from tests.web import quality_data as qd
-from tests.web.browser import SCREENSHOTS, screenshots_wanted, wait_js
+from tests.web.browser import shots_dir, wait_js
 from tests.web.conftest import session
 from tests.web.live import password_of
 
@@ -52,13 +52,6 @@ def _page(browser, base: str, path: str, viewport=FULL_HD):
     page.click("#submit")
     page.wait_for_url(f"{base}{path}*")
     return ctx, page
-
-
-def _shots(tmp_path: Path) -> Path:
-    if screenshots_wanted():
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        return SCREENSHOTS
-    return tmp_path
 
 
 def _values(db: Path, name: str) -> list[float]:
@@ -142,7 +135,7 @@ def test_quality_page_ranks_and_its_chart_labels_never_overlap(browser, week_das
     widths = page.eval_on_selector_all("#yield rect.bar", "rs => rs.map(r => r.getBoundingClientRect().width)")
     assert len(widths) > 20 and min(widths) >= 3, min(widths)
     _labels_clear(page, "#yield svg.chart", 8)
-    page.screenshot(path=str(_shots(tmp_path) / "quality.png"), full_page=True)
+    page.screenshot(path=str(shots_dir(tmp_path) / "quality.png"), full_page=True)
     # narrower: the charts scale as a whole, so their labels still keep apart
     page.set_viewport_size({"width": 1280, "height": 720})
     for sel in ("#control svg.chart", "#histogram svg.chart", "#pareto svg.chart", "#yield svg.chart"):
@@ -178,7 +171,7 @@ def test_run_page_leads_with_what_failed_in_words(browser, week_dashboard, week_
     refs = mg.locator("text.reflabel").all_text_contents()
     assert "norm high 2" in refs and "norm low -2" in refs
     _labels_clear(page, ".plots svg.chart", 40)
-    page.screenshot(path=str(_shots(tmp_path) / "run.png"))  # what 1920×1080 shows first
+    page.screenshot(path=str(shots_dir(tmp_path) / "run.png"))  # what 1920×1080 shows first
     # a disposition, then the audit trail reads as words
     form = page.locator("form.disposition")
     form.locator("select[name=kind]").select_option("override")

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from tests.web import records_data as rd
-from tests.web.browser import SCREENSHOTS, post_disposition_from_page, screenshots_wanted, wait_js
+from tests.web.browser import post_disposition_from_page, shots_dir, wait_js
 from tests.web.live import password_of
 from tests.web.records_data import FAIL_CODE, FAILING
 
@@ -30,13 +30,6 @@ def _login(browser, base: str, username: str, next_path: str):
     page.click("#submit")
     page.wait_for_url(f"{base}{next_path}*")
     return ctx, page
-
-
-def _shots_dir(tmp_path: Path) -> Path:
-    if screenshots_wanted():
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        return SCREENSHOTS
-    return tmp_path
 
 
 def test_quality_finds_a_unit_downloads_its_recording_and_disposes(browser, records_dashboard, tmp_path):
@@ -113,7 +106,7 @@ def test_operator_is_not_offered_the_disposition_form_and_the_server_refuses(bro
 
 
 def test_screenshots_of_the_records_pages(browser, records_dashboard, records_data, tmp_path):
-    out = _shots_dir(tmp_path)
+    out = shots_dir(tmp_path)
     base = records_dashboard[0]
     ctx, page = _login(browser, base, "quinn", "/records")
     wait_js(page, "document.querySelectorAll('#rows tr.clickable').length === 6")
