@@ -148,22 +148,14 @@ async def test_a_unit_that_stops_answering_is_an_error_of_that_unit_only(gimbal,
     check_documents(run)
 
 
-async def test_stop_ends_at_the_next_checkpoint(gimbal, units, clock):
-    run = await run_engine(gimbal, units, clock, at={2: lambda e, _t: e.stop()})
+# a stop lets the step in hand finish and ends at the next checkpoint; an abort cuts the step in hand
+@pytest.mark.parametrize(("ask", "code", "last_phase"), [("stop", "STOPPED", "end"), ("abort", "ABORTED", "begin")])
+async def test_stop_and_abort_end_the_run_and_park(gimbal, units, clock, ask, code, last_phase):
+    run = await run_engine(gimbal, units, clock, at={2: lambda e, _t: getattr(e, ask)()})
     assert run.report.exit_status == "abort"
-    assert fates(run) == {u.serial: (Outcome.ABORTED, "STOPPED") for u in units}
-    assert run.steps_begun() == [0, 1, 2]  # the calibration finished; the checkpoint (3) ended the run
-    assert [p.data["phase"][0] for p in run.pages("steps")][-1] == "end"
-    assert gimbal.commands[-2:] == PARK
-    check_units_put_back(run, units)
-    check_documents(run)
-
-
-async def test_abort(gimbal, units, clock):
-    run = await run_engine(gimbal, units, clock, at={2: lambda e, _t: e.abort()})
-    assert run.report.exit_status == "abort"
-    assert fates(run) == {u.serial: (Outcome.ABORTED, "ABORTED") for u in units}
-    assert run.steps_begun() == [0, 1, 2]
+    assert fates(run) == {u.serial: (Outcome.ABORTED, code) for u in units}
+    assert run.steps_begun() == [0, 1, 2]  # step 3 (the checkpoint) never begins
+    assert [p.data["phase"][0] for p in run.pages("steps")][-1] == last_phase
     assert gimbal.commands[-2:] == PARK
     check_units_put_back(run, units)
     check_documents(run)

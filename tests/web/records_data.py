@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import asyncio
 import shutil
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from db.queries import RunFilter, find_runs
+from db.queries import RunFilter, find_runs, load_record
 from db.store import RecordStore
 from tests.station.plate import run_sim_plate
 from tests.web.live import live_dashboard
@@ -35,6 +36,23 @@ class RecordsData:
 
     def run_of(self, serial: str, attempt: int) -> dict:
         return next(r for r in self.runs if r["serial"] == serial and r["attempt"] == attempt)
+
+    def run_with_own_recording(self, store: RecordStore, serial: str, attempt: int, new_serial: str):
+        """A new run like (serial, attempt) under `new_serial`, whose recording is a copy of that run's in a runs
+        directory of its own, for retention to remove: (the stored run, its runs dir, the copy)."""
+        src = self.run_of(serial, attempt)
+        runs_dir = self.root / f"retention-{uuid.uuid4().hex[:8]}" / "runs"
+        runs_dir.mkdir(parents=True)
+        copy = runs_dir / Path(src["mcap_path"]).name
+        shutil.copyfile(src["mcap_path"], copy)
+        return store_copy_of(store, src["run_id"], serial=new_serial, mcap_path=str(copy)), runs_dir, copy
+
+
+def store_copy_of(store: RecordStore, run_id, **changes):
+    """Store a new run like `run_id` but with `changes` (a fresh run_id, the store assigns the attempt)."""
+    with store.engine.connect() as conn:
+        rec = load_record(conn, uuid.UUID(str(run_id)))
+    return store.write_run(rec.model_copy(update={"run_id": uuid.uuid4(), "attempt": None, **changes}))
 
 
 SPEED = 10  # at 20 a machine loaded by other test runs sometimes starves the links (LINK_ERRORS)

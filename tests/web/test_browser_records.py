@@ -5,8 +5,6 @@ NTARS_SCREENSHOTS=1 (else to the test's temporary directory, so the pages are st
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from tests.web import records_data as rd
@@ -122,23 +120,12 @@ def test_screenshots_of_the_records_pages(browser, records_dashboard, records_da
 
 
 def test_a_recording_removed_under_retention_reads_so_on_the_run_page(browser, records_dashboard, records_data):
-    import shutil
     import time
-    import uuid
 
-    from db.queries import load_record
     from station.recording.retention import BUSY_S, RetentionPolicy, apply_retention
 
     base, _, store = records_dashboard
-    src = records_data.run_of("NTA0070004", 1)
-    runs_dir = records_data.root / f"retention-{uuid.uuid4().hex[:8]}" / "runs"
-    runs_dir.mkdir(parents=True)
-    copy = runs_dir / Path(src["mcap_path"]).name
-    shutil.copyfile(src["mcap_path"], copy)
-    with store.engine.connect() as conn:
-        rec = load_record(conn, src["run_id"])
-    store.write_run(rec.model_copy(update={"run_id": uuid.uuid4(), "attempt": None, "serial": "NTA0079989",
-                                           "mcap_path": str(copy)}))
+    _, runs_dir, _ = records_data.run_with_own_recording(store, "NTA0070004", 1, "NTA0079989")
     assert apply_retention(runs_dir, RetentionPolicy(max_age_days=1e-6), store, "st:retention",
                            now=time.time() + 2 * BUSY_S)
     ctx, page = _login(browser, base, "quinn", "/units/NTA0079989")

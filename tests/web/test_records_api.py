@@ -7,7 +7,6 @@ import hashlib
 import io
 import json
 import os
-import shutil
 import time
 import uuid
 from pathlib import Path
@@ -16,13 +15,12 @@ import httpx
 import pytest
 from mcap.reader import make_reader
 
-from db.queries import load_record
 from station.analyze_cmd import analyze_command
 from station.recipes.words import explain, fmt_number
 from station.recording.retention import BUSY_S, RetentionPolicy, apply_retention
 from tests.web import records_data as rd
 from tests.web.conftest import session
-from tests.web.records_data import BAD_CODE, BAD_UNIT, FAIL_CODE, FAILING, SERIALS
+from tests.web.records_data import BAD_CODE, BAD_UNIT, FAIL_CODE, FAILING, SERIALS, store_copy_of
 
 # the shared fixtures (module attributes, so pytest finds them here)
 # the records fixtures, used by name
@@ -38,14 +36,6 @@ MCAP_MAGIC = b"\x89MCAP"
 def olga(records_dashboard):
     with session(records_dashboard[0], "olga") as c:
         yield c
-
-
-def _store_copy_of(store, run_id, **changes):
-    """Store a new run like `run_id` but with `changes` (a fresh run_id, the store assigns the attempt)."""
-    with store.engine.connect() as conn:
-        rec = load_record(conn, uuid.UUID(str(run_id)))
-    new = rec.model_copy(update={"run_id": uuid.uuid4(), "attempt": None, **changes})
-    return store.write_run(new)
 
 
 # -- search -------------------------------------------------------------------------------------------------
@@ -206,11 +196,7 @@ def test_a_units_download_is_its_own_cut_of_the_plate_file(quinn, records_data, 
 def test_a_recording_removed_under_the_retention_policy_says_so(quinn, records_dashboard, records_data):
     _, _, store = records_dashboard
     src = records_data.run_of("NTA0070004", 1)
-    runs_dir = records_data.root / f"retention-{uuid.uuid4().hex[:8]}" / "runs"
-    runs_dir.mkdir(parents=True)
-    copy = runs_dir / Path(src["mcap_path"]).name
-    shutil.copyfile(src["mcap_path"], copy)
-    stored = _store_copy_of(store, src["run_id"], serial="NTA0079990", mcap_path=str(copy))
+    stored, runs_dir, copy = records_data.run_with_own_recording(store, "NTA0070004", 1, "NTA0079990")
     assert quinn.get(f"/api/v1/runs/{stored.run_id}").json()["recording"]["available"]
     later = time.time() + 2 * BUSY_S  # the copy is fresh: retention leaves a file being written alone
     done = apply_retention(runs_dir, RetentionPolicy(max_total_mb=1), store, "st-e2e:retention", now=later)
@@ -233,14 +219,14 @@ def test_download_refuses_paths_outside_the_roots(quinn, records_dashboard, reco
     outside = tmp_path / "outside.mcap"
     outside.write_bytes(MCAP_MAGIC + b"secret")
     # textually under the root, really outside it
-    dotted = _store_copy_of(store, src["run_id"], serial="NTA0079991",
+    dotted = store_copy_of(store, src["run_id"], serial="NTA0079991",
                             mcap_path=str(records_data.root / ".." / outside.parent.name / outside.name))
     link = records_data.root / "plate1" / f"link-{uuid.uuid4().hex}.mcap"
     os.symlink(outside, link)
     try:
-        linked = _store_copy_of(store, src["run_id"], serial="NTA0079992", mcap_path=str(link))
-        absolute = _store_copy_of(store, src["run_id"], serial="NTA0079993", mcap_path="/etc/passwd")
-        relative = _store_copy_of(store, src["run_id"], serial="NTA0079994", mcap_path="../../../../etc/passwd")
+        linked = store_copy_of(store, src["run_id"], serial="NTA0079992", mcap_path=str(link))
+        absolute = store_copy_of(store, src["run_id"], serial="NTA0079993", mcap_path="/etc/passwd")
+        relative = store_copy_of(store, src["run_id"], serial="NTA0079994", mcap_path="../../../../etc/passwd")
         for stored in (dotted, linked, absolute, relative):
             for what in ("recording", "plots"):
                 r = quinn.get(f"/api/v1/runs/{stored.run_id}/{what}")
@@ -255,11 +241,11 @@ def test_download_refuses_paths_outside_the_roots(quinn, records_dashboard, reco
 def test_download_of_a_vanished_file_is_404_with_the_reason(quinn, records_dashboard, records_data):
     _, _, store = records_dashboard
     src = records_data.run_of("NTA0070004", 1)
-    gone = _store_copy_of(store, src["run_id"], serial="NTA0079995",
+    gone = store_copy_of(store, src["run_id"], serial="NTA0079995",
                           mcap_path=str(records_data.root / "plate1" / "runs" / "gone.mcap"))
     r = quinn.get(f"/api/v1/runs/{gone.run_id}/recording")
     assert r.status_code == 404 and "no longer on disk" in r.json()["detail"]
-    nofile = _store_copy_of(store, src["run_id"], serial="NTA0079996", mcap_path=None, mcap_sha256=None,
+    nofile = store_copy_of(store, src["run_id"], serial="NTA0079996", mcap_path=None, mcap_sha256=None,
                             mcap_size=None)
     r = quinn.get(f"/api/v1/runs/{nofile.run_id}/recording")
     assert r.status_code == 404 and "no recording" in r.json()["detail"]
