@@ -145,8 +145,8 @@ def estimate_gravity_matrix(
     return GravityMatrix(
         G=g,
         sigma=sig[:9].reshape(3, 3),
-        tilt_deg=Estimate(tilt, sig[9]),
-        non_orthogonality=Estimate(nonorth, sig[10]),
+        tilt_deg=Estimate(np.asarray(tilt), sig[9]),
+        non_orthogonality=Estimate(np.asarray(nonorth), sig[10]),
         rotation=u,
         residual_rms_g=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))),
         face_means={f: Estimate(corrected[i], corrected_sigma[i]) for i, f in enumerate(FACES)},

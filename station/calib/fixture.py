@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
+import numpy.typing as npt
 
 from .accel import estimate_gravity_matrix
 from .model import AccelBiasScale, GravityMatrix, StaticCapture
@@ -39,7 +40,7 @@ def rot(axis: str, deg: np.ndarray | float) -> np.ndarray:
     return np.moveaxis(np.array(rows, dtype=float), (0, 1), (-2, -1))
 
 
-def rotvec_matrix(rotvec_deg: np.ndarray) -> np.ndarray:
+def rotvec_matrix(rotvec_deg: npt.ArrayLike) -> np.ndarray:
     """Rodrigues: rotation vector(s) in deg, (3,) or (N,3), -> (3,3) or (N,3,3)."""
     v = np.radians(np.asarray(rotvec_deg, dtype=float))
     theta = np.linalg.norm(v, axis=-1)[..., None, None]
@@ -150,7 +151,7 @@ class FixtureModel:
                    settle_s=None if settle is None else float(settle))
 
 
-def case_gravity_targets(model: FixtureModel, slot: int, poses: Mapping[str, tuple[float, float]]
+def case_gravity_targets(model: FixtureModel, slot: int | None, poses: Mapping[str, tuple[float, float]]
                          ) -> dict[str, np.ndarray]:
     """True gravity in the case of `slot` at each face's commanded pose: the pass-2 targets."""
     return {face: model.gravity_case(slot, *pose) for face, pose in poses.items()}

@@ -77,7 +77,8 @@ class _Layout:
 
     def split(self, full: np.ndarray) -> tuple[FixtureModel, dict[str, np.ndarray]]:
         v = dict(zip(self.full, full, strict=True))
-        model = FixtureModel(*(v[n] for n in FIXTURE_PARAMS),
+        model = FixtureModel(level_x_deg=v["level_x"], level_y_deg=v["level_y"], outer_offset_deg=v["outer_offset"],
+                             inner_offset_deg=v["inner_offset"], nonorth_deg=v["nonorth"],
                              mounts_deg={s: tuple(v[f"mount.{s}.{a}"] for a in "xyz") for s in self.slots})
         refs = {u: np.array([v[f"ref.{u}.{a}"] for a in "xyz"]) for u in self.units}
         return model, refs
@@ -156,12 +157,12 @@ def characterise(caps: Sequence[RefCapture], iterations: int = 12) -> FixtureFit
         elif any(d in unseen for d in deps):
             unobservable[n] = unseen.get(n) or "follows from " + ", ".join(d for d in deps if d in unseen)
         else:
-            params[n] = Estimate(float(full[k]), float(np.sqrt(max(full_cov[k, k], 0.0))))
+            params[n] = Estimate(np.asarray(float(full[k])), np.asarray(float(np.sqrt(max(full_cov[k, k], 0.0)))))
     model, refs = lay.split(full)
     dof = max(int(r.size - keep.sum() - len(caps)), 1)  # each capture's radial residual carries no information
     ang = np.degrees(np.linalg.norm((r.reshape(-1, 3) * sig), axis=1))
     return FixtureFit(model=model, parameters=params, unobservable=unobservable,
-                      ref_tilt_deg={u: tuple(float(x) for x in v) for u, v in refs.items()},
+                      ref_tilt_deg={u: (float(v[0]), float(v[1]), float(v[2])) for u, v in refs.items()},
                       chi2=float(r @ r), dof=dof, residual_rms_deg=float(np.sqrt(np.mean(ang**2))),
                       covariance=cov, free_names=tuple(lay.free))
 

@@ -61,7 +61,7 @@ def estimate_gyro_scale(
     sigma_theta = float(np.hypot(walk, drift))
     return GyroScale(
         axis=axis,
-        scale=Estimate(scale, sigma_theta / FULL_TURN_DEG),
+        scale=Estimate(np.asarray(scale), np.asarray(sigma_theta / FULL_TURN_DEG)),
         theta_deg=theta,
         duration_s=duration,
     )
