@@ -7,7 +7,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any, Protocol
 from urllib.parse import parse_qs, urlsplit
 
@@ -23,7 +23,8 @@ _BUSES: dict[tuple[asyncio.AbstractEventLoop, str], _Link] = {}  # shared serial
 
 class ModbusClient(Protocol):
     """What the driver needs of a Modbus client: pymodbus' async TCP and serial clients, or a test's transport.
-    Requests return a response with `isError()` and, for reads, `registers`."""
+    Requests return an awaitable of a response with `isError()` and, for reads, `registers` (pymodbus' methods
+    are plain functions returning one, a test's may be coroutines)."""
 
     @property
     def connected(self) -> bool: ...
@@ -32,11 +33,11 @@ class ModbusClient(Protocol):
 
     def close(self) -> None: ...
 
-    async def read_holding_registers(self, address: int, *, count: int, device_id: int) -> Any: ...
+    def read_holding_registers(self, address: int, *, count: int, device_id: int) -> Awaitable[Any]: ...
 
-    async def write_register(self, address: int, value: int, *, device_id: int) -> Any: ...
+    def write_register(self, address: int, value: int, *, device_id: int) -> Awaitable[Any]: ...
 
-    async def write_registers(self, address: int, values: list[int], *, device_id: int) -> Any: ...
+    def write_registers(self, address: int, values: list[int], *, device_id: int) -> Awaitable[Any]: ...
 
 
 class _Link:
@@ -88,7 +89,8 @@ class _Link:
 
         def on_connect(up: bool) -> None:
             # pymodbus would let a request wait out its timeout on a socket the server closed: fail it now.
-            fut = getattr(client.ctx, "response_future", None)
+            # (pymodbus' clients call this, and only they have a transaction context `ctx`)
+            fut = getattr(getattr(client, "ctx", None), "response_future", None)
             if not up and fut is not None and not fut.done():
                 fut.set_exception(ConnectionException("connection lost"))
 

@@ -46,7 +46,8 @@ class MoveStatus:
         # elapsed_s counts from before the first START; the deadline from the last START's answer, so a slow
         # request (or a stalled process, many simulated seconds at 20×) does not eat the motion's margin.
         now = driver.clock.now()
-        self._t0, self._t1 = now if t0 is None else t0, None
+        self._t0 = now if t0 is None else t0
+        self._t1: float | None = None  # the drive's time the move ended
         self._deadline = now + timeout_s
         self._stop_reason: GimbalError | None = None
         self._wake = asyncio.Event()

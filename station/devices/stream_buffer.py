@@ -207,4 +207,4 @@ class StreamBuffer:
 
     @property
     def first_tick(self) -> int | None:
-        return int(self._data[self._lo]["tick"]) if len(self) else None
+        return int(self._data[self._lo]["tick"]) if self._data is not None and len(self) else None

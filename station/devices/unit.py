@@ -62,7 +62,7 @@ log = logging.getLogger(__name__)
 ALL_CONTENT = int(Content.RAW | Content.CAL | Content.EULER)
 CAPTURE_TICKS = 1000  # one calibration capture: 1000 samples, 2 s
 CAPTURE_S = CAPTURE_TICKS / TICK_HZ
-_REPLY = {Cmd.IDENTIFY: Resp.IDENTITY, Cmd.STATUS: Resp.STATUS, Cmd.GET_CAL: Resp.CAL_DATA}
+_REPLY: dict[int, Resp] = {Cmd.IDENTIFY: Resp.IDENTITY, Cmd.STATUS: Resp.STATUS, Cmd.GET_CAL: Resp.CAL_DATA}
 
 
 class UnitDriver(UnitLink):
@@ -227,7 +227,8 @@ def _decode(cls, frame: Frame):
 
 
 def _same_cal(a: CalData, b: CalData) -> bool:
-    return all(np.array_equal(np.float32(a.values[n]), np.float32(b.values[n]), equal_nan=True) for n, _ in CAL_FIELDS)
+    return all(np.array_equal(np.asarray(a.values[n], dtype=np.float32), np.asarray(b.values[n], dtype=np.float32),
+                              equal_nan=True) for n, _ in CAL_FIELDS)
 
 
 def _progress(st: Status) -> tuple:
@@ -238,8 +239,9 @@ def _from_status(before: Status, st: Status) -> CalResultEvent:
     """The outcome of a CALIBRATE whose event was lost; detail from the masks that changed, if any."""
     detail = 0xFF
     if st.last_result == CalResult.OK:
-        new = {CalState.ACCEL_PASS1: st.faces_pass1 & ~before.faces_pass1,
-               CalState.ACCEL_PASS2: st.faces_pass2 & ~before.faces_pass2,
-               CalState.GYRO_SCALE_TURNS: st.turns & ~before.turns}.get(st.last_state, 1)  # level steps: +z = 0
+        masks: dict[int, int] = {CalState.ACCEL_PASS1: st.faces_pass1 & ~before.faces_pass1,
+                                 CalState.ACCEL_PASS2: st.faces_pass2 & ~before.faces_pass2,
+                                 CalState.GYRO_SCALE_TURNS: st.turns & ~before.turns}
+        new = masks.get(st.last_state, 1)  # level steps: +z = 0
         detail = new.bit_length() - 1 if new and new & (new - 1) == 0 else 0xFF
     return CalResultEvent(state=st.last_state, result=st.last_result, detail=detail)

@@ -271,7 +271,8 @@ class UnitLink:
 
     def _drain(self, readable: bool = True) -> bytes:
         # take all that is there (bounded), so a reader woken rarely still keeps up with a fast stream
-        chunks, total = [], 0
+        chunks: list[bytes] = []
+        total = 0
         if type(self._ser) is serial.Serial:  # a tty: read its fd directly, without pyserial's select per call
             fd = self._ser.fd
             while total < READ_BUDGET:

@@ -155,7 +155,8 @@ def encode_sample_frames_many(first_ticks: list[int], tick_step: int, content: i
     f[:, 10:13] = (tick_step, per_frame, content)
     body = [r[: n * per_frame].reshape(n, per_frame * size) for r, n in zip(records, ks, strict=True) if n]
     f[:, 13 : total - 2] = body[0] if len(body) == 1 else np.concatenate(body)
-    mv = memoryview(f).cast("B")
+    # numpy's stubs declare ndarray.__buffer__ only for Python >= 3.12; the buffer protocol is there at runtime
+    mv = memoryview(f).cast("B")  # type: ignore[arg-type]
     crcs = [binascii.crc_hqx(mv[i * total + 2 : (i + 1) * total - 2], 0xFFFF) for i in range(k)]
     f[:, total - 2 :] = np.array(crcs, dtype="<u2").view(np.uint8).reshape(k, 2)
     wire = f.tobytes()
