@@ -5,7 +5,9 @@ numbers the station decided on."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -22,6 +24,7 @@ FACE_PHASES = ("face-pass1", "face-pass2")
 MIN_CAPTURE = 100  # fewer samples of a 1000-sample capture than this is a broken link, not a capture
 AGREE_PARAMS = (*(f"gyro.bias.{a}" for a in AXES2), *(f"gyro.scale.{a}" for a in AXES2),
                 *(f"accel.bias.{a}" for a in AXES3), *(f"accel.scale.{a}" for a in AXES3), "accel.tilt")
+_T = TypeVar("_T")
 PARAM_UNITS = {"gyro.bias": "deg/s", "gyro.scale": "", "accel.bias": "g", "accel.scale": "", "accel.G": "",
                "accel.tilt": "deg"}  # "accel.G" also covers accel.G_case and accel.G_stored
 
@@ -49,8 +52,10 @@ class _Stream:
         accel = np.stack([s[f"a{a}_raw"] for a in AXES3], axis=-1) * ACCEL_LSB_G
         gyro = np.stack([s[f"g{a}_raw"] for a in AXES2], axis=-1) * GYRO_LSB_DPS
         cal = rec.unit_cal
-        self.accel = calib.temperature_compensate(accel, self.temp_c, cal.get("accel_tempco", [0.0] * 3), T_REF_C)
-        self.gyro = calib.temperature_compensate(gyro, self.temp_c, cal.get("gyro_tempco", [0.0] * 2), T_REF_C)
+        accel_tc = np.asarray(cal.get("accel_tempco", [0.0] * 3))
+        gyro_tc = np.asarray(cal.get("gyro_tempco", [0.0] * 2))
+        self.accel = calib.temperature_compensate(accel, self.temp_c, accel_tc, T_REF_C)
+        self.gyro = calib.temperature_compensate(gyro, self.temp_c, gyro_tc, T_REF_C)
 
     def select(self, first: int, last: int) -> np.ndarray:
         return (self.tick >= first) & (self.tick <= last)
@@ -83,8 +88,9 @@ def _captures(rec: UnitRecording, st: _Stream, notes: list[str]):
                 m = (st.tick > prev.last_tick) & (st.tick < w.first_tick)
                 if m.sum() >= 2:
                     turns[w.phase[-1]] = calib.Turn(st.t[m], st.gyro[m], axis=w.phase[-1])
-            elif w.phase in FACE_PHASES:
-                face = w.face or calib.detect_face(cap.accel.mean(axis=0))
+            elif w.phase is not None and w.phase in FACE_PHASES:
+                # a face neither the recipe names nor the samples show is "?": the estimates refuse it by name
+                face = w.face or calib.detect_face(cap.accel.mean(axis=0)) or "?"
                 faces[w.phase][face] = cap
             static[w.phase or "?"] = cap
             missing = (w.last_tick // step - (w.first_tick - 1) // step) - present
@@ -94,7 +100,7 @@ def _captures(rec: UnitRecording, st: _Stream, notes: list[str]):
     return static, turns, faces
 
 
-def _try(notes: list[str], what: str, fn, *args):
+def _try(notes: list[str], what: str, fn: Callable[..., _T], *args: object) -> _T | None:
     try:
         return fn(*args)
     except (ValueError, KeyError, IndexError, np.linalg.LinAlgError) as exc:
@@ -145,7 +151,7 @@ def _estimate(rec: UnitRecording, st: _Stream, autocorr: bool, notes: list[str])
             for j in range(3):
                 est[f"accel.G.{i}.{j}"] = (gm.G[i, j], gm.sigma[i, j])
         est["accel.tilt"] = (float(gm.tilt_deg.value), float(gm.tilt_deg.sigma))
-    stability = _tilt_stability(faces, bs) if gm is not None else None
+    stability = _tilt_stability(faces, bs) if gm is not None and bs is not None else None  # gm needs bs
     return est, stability, static
 
 
@@ -163,14 +169,15 @@ def case_gravity(rec: UnitRecording) -> calib.GravityMatrix:
     for phase in FACE_PHASES:
         if len(faces[phase]) != 6:
             raise ValueError(f"{phase} has {sorted(faces[phase])}: all six faces are needed")
-    poses = {w.face or calib.detect_face(st.capture(w).accel.mean(axis=0)): w.pose for w in rec.windows
+    poses = {w.face or calib.detect_face(st.capture(w).accel.mean(axis=0)) or "?": w.pose for w in rec.windows
              if w.kind == "calibrate" and w.phase == "face-pass2" and _ok(w)}
     if set(poses) != set(faces["face-pass2"]) or any(p is None for p in poses.values()):
         raise ValueError("pass 2's captures carry no gimbal pose")
     host = calib.estimate_accel_bias_scale(faces["face-pass1"], True, True)
     bs = calib.AccelBiasScale(calib.Estimate(np.asarray(rec.unit_cal["accel_bias"], dtype=float), host.bias.sigma),
                               calib.Estimate(np.asarray(rec.unit_cal["accel_scale"], dtype=float), host.scale.sigma))
-    targets = case_gravity_targets(FixtureModel.from_dict(rec.fixture), rec.slot, poses)
+    targets = case_gravity_targets(FixtureModel.from_dict(rec.fixture), rec.slot,
+                                   {f: p for f, p in poses.items() if p is not None})  # none is, by the check
     from station.calib.fixture import estimate_case_gravity_matrix
 
     return estimate_case_gravity_matrix(faces["face-pass2"], bs, targets)
@@ -278,7 +285,8 @@ def analyze_unit(rec: UnitRecording, limits: dict[str, Limit], checks: dict | No
 
 
 def _verify(rec: UnitRecording, st: _Stream, jd: _Judge, notes: list[str]) -> None:
-    have_cal = all(f in st.s.dtype.names for f in ("ax", "ay", "az", "gx", "gy", "roll", "pitch"))
+    names = st.s.dtype.names or ()  # structured whenever there are samples (analyze_unit stops without)
+    have_cal = all(f in names for f in ("ax", "ay", "az", "gx", "gy", "roll", "pitch"))
     turn_errs: list[float] = []
     for w in rec.windows:
         if w.kind not in ("verify_pose", "verify_turn"):
@@ -353,6 +361,7 @@ def _health(rec: UnitRecording, st: _Stream, static: dict, jd: _Judge) -> None:
     jd("temperature", float("nan") if st.temp_open else float(st.temp_c.mean()), "degC")
     if rec.stored_cal is not None:
         want = rec.written_cal or rec.unit_cal  # a case-frame run stores what the host wrote
-        same = all(k in rec.stored_cal and np.array_equal(np.float32(rec.stored_cal[k]), np.float32(v))
+        same = all(k in rec.stored_cal and np.array_equal(np.asarray(rec.stored_cal[k], dtype=np.float32),
+                                                                  np.asarray(v, dtype=np.float32))
                    for k, v in want.items())
         jd("readback.match", 1.0 if same else 0.0, "")

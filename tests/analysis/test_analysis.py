@@ -134,6 +134,18 @@ def test_a_rejected_phase_is_skipped_and_noted(sim_run):
     assert any("accel bias/scale not estimated" in n for n in a.notes)
 
 
+def test_a_face_capture_that_shows_no_face_is_noted_not_a_crash(sim_run, monkeypatch):
+    """A face capture the recipe does not name and whose samples show no face up (tilted between faces: no axis
+    dominates) is the face "?": with a face missing too, the note lists it beside the others."""
+    rec = sim_run[0][GOOD]
+    monkeypatch.setattr("station.calib.detect_face", lambda mean: None)
+    windows = [dataclasses.replace(w, face=None) if w.phase == "face-pass1" and w.face == "-x" else w
+               for w in rec.windows if not (w.phase == "face-pass1" and w.face == "+y")]
+    a = analyze_unit(dataclasses.replace(rec, windows=windows), {})
+    assert any(n.startswith("face-pass1 has") and "'?'" in n and "accel bias/scale not estimated" in n
+               for n in a.notes), a.notes
+
+
 def test_missing_samples_are_used_as_they_are_and_counted(sim_run):
     rec: UnitRecording = sim_run[0][GOOD]
     keep = np.random.default_rng(1).random(len(rec.samples)) > 0.05
