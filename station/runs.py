@@ -10,6 +10,7 @@ import logging
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from station import __version__
 from station.clock import TickClock, WallClock
@@ -21,6 +22,9 @@ from station.engine.plan import Plan, resolve_settles
 from station.engine.runner import Engine, RunReport, StationInfo
 from station.engine.slots import UnitSlot
 from station.recording.writer import McapRecorder
+
+if TYPE_CHECKING:
+    from station.calib.fixture import FixtureModel
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +51,7 @@ class RunGimbal(GimbalDriver):
     skips parking and goes straight on to restoring the units."""
 
     hurried = False
-    compensate = None  # a station.calib.fixture.FixtureModel: absolute poses go out through its command()
+    compensate: FixtureModel | None = None  # absolute poses go out through its command()
 
     async def move(self, outer=None, inner=None, *, relative: bool = False, **kw):
         # a pose of the plate (Rx(outer)·Ry(inner)) becomes the encoder angles that make it on this fixture:

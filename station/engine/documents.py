@@ -9,9 +9,11 @@ import logging
 import time
 import uuid
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +53,8 @@ class EventPage:
     events' times (simulated/station seconds since the run's start)."""
 
     descriptor: str
-    time: Sequence[float]  # a list or a numpy array
-    data: dict[str, Sequence[Any]]  # columns: lists or numpy arrays (high-rate samples stay arrays)
+    time: Sequence[float] | np.ndarray
+    data: Mapping[str, Sequence[Any] | np.ndarray]  # columns (high-rate samples stay arrays)
     kind: Literal["event_page"] = "event_page"
 
 
@@ -82,8 +84,8 @@ class Subscription:
         self.dropped = 0
 
     def offer(self, doc: Document | None) -> None:
-        full = self.maxsize and doc is not None and len(self._docs) >= self.maxsize
-        if full and not self._drop_oldest_page() and doc.kind == "event_page":
+        full = doc is not None and self.maxsize and len(self._docs) >= self.maxsize
+        if doc is not None and full and not self._drop_oldest_page() and doc.kind == "event_page":
             self.dropped += 1  # nothing but structure queued: the newest page is the one to lose
             return
         self._docs.append(doc)

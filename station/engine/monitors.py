@@ -5,28 +5,32 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from typing import TYPE_CHECKING
 
 from station.results import Outcome
+
+if TYPE_CHECKING:
+    from station.engine.runner import Engine
 
 log = logging.getLogger(__name__)
 PUMP_WALL_S = 0.02  # wall time: it only moves what the readers took, and a stalled world waits for them
 GIMBAL_POLL_S = 0.1  # on the station's clock (a simulated bay's own time)
 
 
-async def stream_pump(engine) -> None:
+async def stream_pump(engine: Engine) -> None:
     while not engine.monitors_stopped:
         pump_once(engine)
         await asyncio.sleep(PUMP_WALL_S)
 
 
-def pump_once(engine) -> None:
+def pump_once(engine: Engine) -> None:
     for slot in engine.slots:
         drv = slot.driver
         if slot.serial is None or not slot.opened:
             continue
         last = drv.samples.last_tick
-        new = drv.samples.since(slot.last_tick + 1) if last is not None and last > slot.last_tick else ()
-        if len(new):
+        new = drv.samples.since(slot.last_tick + 1) if last is not None and last > slot.last_tick else None
+        if new is not None and len(new):
             slot.chunks.append(new)
             slot.last_tick = int(new["tick"][-1])
             engine.units.emit_samples(slot, new)
@@ -36,7 +40,7 @@ def pump_once(engine) -> None:
             log.warning("unit %s: link lost", slot.name)
 
 
-async def gimbal_monitor(engine) -> None:
+async def gimbal_monitor(engine: Engine) -> None:
     failures = 0
     while not engine.monitors_stopped:
         try:

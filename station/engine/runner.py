@@ -12,6 +12,7 @@ import contextlib
 import logging
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from station.clock import Clock, WallClock
 from station.devices.gimbal_profile import GimbalError, GimbalFault, GimbalLatched, MoveTimeout, latch_text
@@ -36,6 +37,9 @@ from station.engine.state import RunState, StateMachine
 from station.engine.unit_steps import UnitSteps
 from station.recording import layout
 from station.results import Outcome
+
+if TYPE_CHECKING:
+    from station.fixture_use import FixtureUse
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +85,7 @@ class Engine:
         self.motion_ended = 0.0  # run time the last move or turn came to rest (verification waits on it)
         self.monitors_stopped = False
         self._estop_task: asyncio.Future | None = None  # the operator's ESTOP write, while it is in flight
+        self.fixture: FixtureUse | None = None  # a case-frame run's model (station.runs.run_plate sets it)
 
     # ---- control, from the operator, the API or a monitor ------------------------------------------
     def now(self) -> float:

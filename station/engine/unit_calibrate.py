@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Awaitable, Callable
+from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
@@ -16,22 +19,41 @@ from station.clock import hold
 from station.engine.analysis_pool import ANALYSIS_HOLD_WALL_S, _discard_shared_pool
 from station.engine.plan import Calibrate
 from station.engine.slots import UnitSlot
-from station.engine.unit_documents import _fmt, _values, _window_dict
+from station.engine.unit_documents import UnitDocuments, _fmt, _values, _window_dict
 from station.protocol.messages import FACES, CalResult
-from station.results import Outcome
+from station.results import Measurement, Outcome
+
+if TYPE_CHECKING:
+    from station.fixture_use import FixtureUse
 
 log = logging.getLogger("station.engine.unit_steps")  # the unit steps' logger, as before the split
+_T = TypeVar("_T")
 
 
-class CalibrateSteps:
+class CalibrateSteps(UnitDocuments):
     """UnitSteps' calibrate step; it uses the steps' _each, _emit, _wait_for_ticks, recording and _rebooted."""
+
+    if TYPE_CHECKING:  # UnitSteps' own, declared for the type checker
+        _pool: ProcessPoolExecutor | None
+
+        @property
+        def active(self) -> list[UnitSlot]: ...
+
+        async def _each(self, fn: Callable[[UnitSlot], Awaitable[object]],
+                        slots: list[UnitSlot] | None = None) -> None: ...
+
+        async def _wait_for_ticks(self, targets: dict[int, int]) -> None: ...
+
+        def recording(self, slot: UnitSlot) -> analysis.UnitRecording: ...
+
+        def _rebooted(self, slot: UnitSlot) -> bool: ...
 
     # ---- calibration ---------------------------------------------------------------------------------
     @property
-    def fixture(self):
+    def fixture(self) -> FixtureUse | None:
         """The case-frame run's station.fixture_use.FixtureUse; None when the plan calibrates in the fixture
         frame (today's behaviour)."""
-        return getattr(self.e, "fixture", None)
+        return self.e.fixture
 
     async def calibrate(self, step: Calibrate) -> None:
         pose = None
@@ -43,7 +65,8 @@ class CalibrateSteps:
             done = [s for s in self.active if s.written_cal is None and _pass2_complete(s)]
             await self._each(self._write_case_cal, done)
 
-    async def _calibrate_one(self, slot: UnitSlot, step: Calibrate, pose=None) -> None:
+    async def _calibrate_one(self, slot: UnitSlot, step: Calibrate, pose: tuple[float, float] | None = None
+                             ) -> None:
         for attempt in range(2):
             ev = await slot.driver.calibrate()
             window = analysis.Window("calibrate", ev.first_tick, ev.first_tick + max(ev.count, 1) - 1,
@@ -72,7 +95,7 @@ class CalibrateSteps:
                       f"({name.lower().replace('_', ' ')})")
             return
 
-    async def _noise_behind_moved(self, slot: UnitSlot):
+    async def _noise_behind_moved(self, slot: UnitSlot) -> Measurement | None:
         """The failing noise measurement when the rejected captures' own samples explain the rejections."""
         moved = [w for w in slot.windows if w.kind == "calibrate" and w.result == CalResult.MOVED][-2:]
         await self._wait_for_ticks({slot.slot: moved[-1].last_tick})
@@ -100,7 +123,8 @@ class CalibrateSteps:
         await drv.unlock()
         await drv.set_cal(want)
         back = _values(await drv.get_cal(0))
-        if not all(np.array_equal(np.float32(back[k]), np.float32(v)) for k, v in want.items()):
+        if not all(np.array_equal(np.asarray(back[k], dtype=np.float32), np.asarray(v, dtype=np.float32))
+                   for k, v in want.items()):
             slot.fail(Outcome.FAIL, "CASE_FRAME", "the unit did not take the case-frame calibration "
                       "(read back differs from what was written)")
             return
@@ -109,7 +133,7 @@ class CalibrateSteps:
         slot.cal_written_tick = drv.samples.unwrap(st.tick)
         self._emit(slot, "calibration", [{"which": "case", **back}])
 
-    async def _off_loop(self, fn, *args):
+    async def _off_loop(self, fn: Callable[..., _T], *args: object) -> _T:
         """Seconds of numpy in the analysis worker (in a thread its GIL would starve the other units' links).
         Held like the judging's analysis: the host's computing takes no simulated time, or a simulated world
         would run on meanwhile by the host's load (at load 10, up to 3 % of the cycle)."""

@@ -6,8 +6,10 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Awaitable, Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +30,9 @@ from station.engine.unit_documents import UnitDocuments, _fmt, _values, _window_
 from station.protocol.messages import TICK_HZ, Content
 from station.results import Outcome, Parameter, first_failure, judge
 
+if TYPE_CHECKING:
+    from station.engine.runner import Engine
+
 log = logging.getLogger(__name__)
 STREAM_CONTENT = Content.RAW | Content.CAL | Content.EULER
 CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for its last samples
@@ -39,7 +44,7 @@ CAPTURE_WAIT_S = 3.0  # how long past its end a verification window may wait for
 
 
 class UnitSteps(CalibrateSteps, UnitDocuments):
-    def __init__(self, engine) -> None:
+    def __init__(self, engine: Engine) -> None:
         self.e = engine
         self._pool: ProcessPoolExecutor | None = None
         self._described: set[str] = set()  # slots whose topics are declared (a page needs its descriptor)
@@ -58,7 +63,7 @@ class UnitSteps(CalibrateSteps, UnitDocuments):
     def active(self) -> list[UnitSlot]:
         return [s for s in self.e.slots if s.active]
 
-    async def _each(self, fn, slots: list[UnitSlot] | None = None) -> None:
+    async def _each(self, fn: Callable[[UnitSlot], Awaitable[object]], slots: list[UnitSlot] | None = None) -> None:
         """Run fn(slot) for every slot concurrently; a unit's exception fails that unit only."""
         slots = self.active if slots is None else slots
         results = await asyncio.gather(*(fn(s) for s in slots), return_exceptions=True)
@@ -89,6 +94,8 @@ class UnitSteps(CalibrateSteps, UnitDocuments):
                 raise res
             if isinstance(res, Exception):  # none expected: still, the slot's, not the plate's
                 await self._refuse(slot, "UNIT_ERROR", f"{type(res).__name__}: {res}")
+        if isinstance(gimbal, BaseException):  # a cancel: _preflight_gimbal returns its failures as refusals
+            raise gimbal
         if gimbal is not None:
             self._end_plate(gimbal)
         failed = [s for s in self.e.slots if s.outcome is not None]
@@ -271,11 +278,13 @@ class UnitSteps(CalibrateSteps, UnitDocuments):
         await self._each(self._read_back_one, [s for s in self.active if s.saved])
 
     async def _read_back_one(self, slot: UnitSlot) -> None:
-        slot.stored_cal = _values(await slot.driver.get_cal(1))
-        self._emit(slot, "calibration", [{"which": "stored", **slot.stored_cal}])
+        slot.stored_cal = back = _values(await slot.driver.get_cal(1))
+        self._emit(slot, "calibration", [{"which": "stored", **back}])
         wrote = slot.written_cal or slot.unit_cal  # the case-frame set, or the firmware's own
-        same = all(np.array_equal(np.float32(slot.stored_cal[k]), np.float32(v)) for k, v in wrote.items())
-        g = np.asarray(slot.stored_cal["accel_matrix"], dtype=float).reshape(3, 3)
+        assert wrote is not None  # the save's judging read the unit's own set (_judge)
+        same = all(np.array_equal(np.asarray(back[k], dtype=np.float32), np.asarray(v, dtype=np.float32))
+                   for k, v in wrote.items())
+        g = np.asarray(back["accel_matrix"], dtype=float).reshape(3, 3)
         stored = [Parameter(f"accel.G_stored.{i}.{j}", "unit", float(g[i, j]), None, "")
                   for i in range(3) for j in range(3)]
         slot.parameters.extend(stored)

@@ -245,6 +245,25 @@ async def test_cancellation_cleans_up_records_the_stop_and_propagates(gimbal, un
     check_documents(run)
 
 
+async def test_a_gimbal_read_cancelled_in_preflight_cancels_the_run_as_a_units_does(gimbal, units, clock):
+    """Preflight's gimbal read comes back from its gather as an exception only when it was cancelled (it returns
+    its own failures as refusals): the run is cancelled, as when a unit's preflight is, not crashed on it."""
+    read, reads = gimbal.read, []
+
+    async def cancelled_first(*args, **kw):
+        reads.append(1)
+        if len(reads) == 1:
+            raise asyncio.CancelledError
+        return await read(*args, **kw)
+
+    gimbal.read = cancelled_first
+    run = await run_engine(gimbal, units, clock)
+    assert isinstance(run.raised, asyncio.CancelledError) and run.report is None
+    assert fates(run) == {u.serial: (Outcome.ABORTED, "CANCELLED") for u in units}
+    assert run.steps_begun() == []
+    check_documents(run)
+
+
 async def test_pause_holds_at_the_checkpoint_until_resumed(gimbal, units, clock):
     held: list[tuple] = []
 
