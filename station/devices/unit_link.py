@@ -273,21 +273,23 @@ class UnitLink:
         # take all that is there (bounded), so a reader woken rarely still keeps up with a fast stream
         chunks: list[bytes] = []
         total = 0
-        if type(self._ser) is serial.Serial:  # a tty: read its fd directly, without pyserial's select per call
-            fd = self._ser.fd
+        ser = self._ser
+        assert ser is not None  # the read loop drains only an open port
+        if type(ser) is serial.Serial:  # a tty: read its fd directly, without pyserial's select per call
+            fd: int = ser.fd  # type: ignore[attr-defined]  # pyserial has no stubs: mypy cannot narrow to Serial
             while total < READ_BUDGET:
                 try:
                     data = os.read(fd, 65536)
                 except BlockingIOError:
                     break
                 if not data:  # a tty with VMIN 0 reads empty when idle; pyserial's read tells a device gone
-                    if readable and not chunks and (data := self._ser.read(65536)):
+                    if readable and not chunks and (data := ser.read(65536)):
                         chunks.append(data)
                     break
                 chunks.append(data)
                 total += len(data)
             return b"".join(chunks)
-        while total < READ_BUDGET and (data := self._ser.read(65536)):  # timeout=0: what is there
+        while total < READ_BUDGET and (data := ser.read(65536)):  # timeout=0: what is there
             chunks.append(data)
             total += len(data)
         return b"".join(chunks)
