@@ -257,7 +257,8 @@ class GimbalDriver:
             # Where the drive's own relative move would start: the running move's target, or where it is.
             base = self._goals.get(a, sts[a].commanded) if sts[a].moving else sts[a].commanded
             goals[a] = base + t if relative else float(t)
-        timeout = self._timeout(sts, goals, velocity, accel, decel) if timeout_s is None else timeout_s
+        expected = self._expected(sts, goals, velocity, accel, decel)
+        timeout = expected * 1.5 + self.margin_s if timeout_s is None else timeout_s
         self._interrupt(tuple(goals), "superseded by a new move")
         started: list[str] = []
         t0 = self.clock.now()  # before the first START: elapsed_s never undercounts
@@ -269,7 +270,7 @@ class GimbalDriver:
         except BaseException:
             await self.stop_quietly(started)  # never leave one axis of a pair running alone
             raise
-        status = MoveStatus(self, goals, {a: sts[a].position for a in goals}, timeout, t0)
+        status = MoveStatus(self, goals, {a: sts[a].position for a in goals}, timeout, t0, expected_s=expected)
         self._moves.add(status)
         return status
 
@@ -288,8 +289,9 @@ class GimbalDriver:
         await self._call("write_registers", pbase, regs[pbase - base : pbase - base + pcount], device_id=unit)
         await self._call("write_register", p.fields["command"].address, p.commands["start"], device_id=unit)
 
-    def _timeout(self, sts, goals, velocity: float, accel: float, decel: float) -> float:
-        """Drive seconds: predicted trapezoid × 1.5 + margin; a moving axis first brakes (and may return)."""
+    def _expected(self, sts, goals, velocity: float, accel: float, decel: float) -> float:
+        """Drive seconds the slowest axis' trapezoid takes (a moving axis first brakes, and may return); the
+        move's timeout is 1.5 times this plus the margin."""
         dec = min(decel or self.profile.motion.max_decel, self.profile.motion.max_decel)
         worst = 0.0
         for a, goal in goals.items():
@@ -297,7 +299,7 @@ class GimbalDriver:
             brake_t, brake_d = v0 / dec, v0 * v0 / (2 * dec)
             dist = abs(goal - sts[a].position) + 2 * brake_d
             worst = max(worst, brake_t + self.profile.move_time(dist, velocity, accel, decel))
-        return worst * 1.5 + self.margin_s
+        return worst
 
     def _interrupt(self, axes, why: str) -> None:
         for m in list(self._moves):

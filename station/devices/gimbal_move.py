@@ -25,6 +25,11 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("station.devices.gimbal")  # the driver's logger, as before the split
 
+# Until the move is due to end the drives are asked less often: the arrival is what needs the driver's short
+# poll, and the station's monitor reads both drives every 0.1 s for alarms and e-stops meanwhile. Each poll
+# is a Modbus exchange per axis and, in a simulated bay, a stop of the world's clock.
+CRUISE_POLL_S = 0.25
+
 
 class MoveStatus:
     """A move in progress (ophyd-style): ``await status.wait()`` returns the final `GimbalStatus` or raises
@@ -36,7 +41,7 @@ class MoveStatus:
     a move cut short without an alarm (a STOP from another client) also ends as MoveTimeout."""
 
     def __init__(self, driver: GimbalDriver, targets: Mapping[str, float], starts: Mapping[str, float],
-                 timeout_s: float, t0: float | None = None) -> None:
+                 timeout_s: float, t0: float | None = None, expected_s: float | None = None) -> None:
         self.targets, self._starts, self.timeout_s = dict(targets), dict(starts), timeout_s
         self.done = self.success = False
         self.exception: BaseException | None = None
@@ -49,6 +54,7 @@ class MoveStatus:
         self._t0 = now if t0 is None else t0
         self._t1: float | None = None  # the drive's time the move ended
         self._deadline = now + timeout_s
+        self._due = None if expected_s is None else now + expected_s  # when the trapezoid ends
         self._stop_reason: GimbalError | None = None
         self._wake = asyncio.Event()
         self._callbacks: list[Callable[[MoveStatus], None]] = []
@@ -99,7 +105,7 @@ class MoveStatus:
                     raise MoveTimeout(f"move to {self.targets} not done after {self.elapsed_s:.3f} s "
                                       f"(timeout {self.timeout_s:.3f} s): {sts}")
                 with contextlib.suppress(TimeoutError):
-                    await clk.wait_for(d.clock, self._wake.wait(), d.poll_s)
+                    await clk.wait_for(d.clock, self._wake.wait(), self._next_poll_in(d.clock.now(), d.poll_s))
         except Exception as exc:
             self.exception = exc
             if isinstance(exc, GimbalFault | MoveTimeout | PositionError):
@@ -116,6 +122,13 @@ class MoveStatus:
                     fn(self)
                 except Exception:
                     log.exception("move status callback failed")
+
+    def _next_poll_in(self, now: float, poll_s: float) -> float:
+        """The driver's poll from one poll before the move is due to end; before that, at most CRUISE_POLL_S,
+        landing on that point."""
+        if self._due is None or now >= self._due - poll_s:
+            return poll_s
+        return max(poll_s, min(CRUISE_POLL_S, self._due - poll_s - now))
 
     def _update_progress(self, sts: Mapping[str, AxisStatus]) -> None:
         total = sum(abs(self.targets[a] - self._starts[a]) for a in sts)

@@ -130,6 +130,30 @@ async def test_enable_move_wait_arrives_in_the_predicted_time(bay):
     assert 0.95 <= status.elapsed_s <= 0.958 + 2.0, status.elapsed_s
 
 
+async def test_a_long_move_is_polled_at_the_cruise_rate_until_it_is_due(bay, monkeypatch):
+    # the arrival needs the short poll, the cruise does not: each poll is a Modbus exchange per axis and, in a
+    # simulated bay, a stop of the world (station/devices/gimbal_move.py CRUISE_POLL_S)
+    from station.devices import gimbal_move
+
+    d = bay.driver
+    await d.enable()
+    reads = []
+    real_read_axis = d.read_axis
+
+    async def counted(axis):
+        reads.append(d.clock.now())
+        return await real_read_axis(axis)
+
+    monkeypatch.setattr(d, "read_axis", counted)
+    status = await d.move(outer=150.0, velocity=30.0, accel=60.0)  # 5.5 s of drive time
+    t0 = d.clock.now()
+    await wait(status)
+    due = trapezoid_time(150.0, 30.0, 60.0, 60.0)
+    cruise = [t - t0 for t in reads if t - t0 < due - 2 * d.poll_s]
+    assert 0 < len(cruise) <= due / gimbal_move.CRUISE_POLL_S + 2, cruise  # at 0.05 s it was ~100
+    assert status.elapsed_s <= due + 0.5, status.elapsed_s  # still found on arrival (wall-paced clock: slack)
+
+
 async def test_relative_moves_add_to_the_target(bay):
     d = bay.driver
     await d.enable()
