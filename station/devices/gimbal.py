@@ -28,7 +28,7 @@ from station import clock as clk
 from .gimbal_link import _BUSES, ModbusClient, _Link, _link_for, _parse_url
 from .gimbal_move import MoveStatus
 from .gimbal_profile import (
-    DEFAULT_PROFILE,
+    DEFAULT_DRIVE_PROFILE,
     MOVE_FIELDS,
     STATUS_FIELDS,
     AxisStatus,
@@ -44,7 +44,7 @@ from .gimbal_profile import (
     PositionError,
 )
 
-__all__ = ["DEFAULT_PROFILE", "AxisStatus", "DriveProfile", "GimbalDriver", "GimbalError", "GimbalFault",
+__all__ = ["DEFAULT_DRIVE_PROFILE", "AxisStatus", "DriveProfile", "GimbalDriver", "GimbalError", "GimbalFault",
            "GimbalLatched", "GimbalLinkError", "GimbalRequestError", "GimbalStatus", "MoveInterrupted", "MoveStatus",
            "MoveTimeout", "PositionError"]
 
@@ -55,8 +55,8 @@ log = logging.getLogger(__name__)
 class GimbalDriver:
     """The gimbal's drive pair. Axis names and unit ids come from the profile (outer = 1, inner = 2)."""
 
-    def __init__(self, url: str, profile: DriveProfile = DEFAULT_PROFILE, timeout_s: float = 1.0, retries: int = 2,
-                 time_scale: float = 1.0, poll_s: float = 0.05, margin_s: float = 1.0,
+    def __init__(self, url: str, profile: DriveProfile = DEFAULT_DRIVE_PROFILE, timeout_s: float = 1.0,
+                 retries: int = 2, time_scale: float = 1.0, poll_s: float = 0.05, margin_s: float = 1.0,
                  clock: clk.Clock | None = None, client: ModbusClient | None = None) -> None:
         """`client`: the Modbus client to use instead of the pymodbus one the URL names (a test's in-process
         transport); it gets this driver's own link (no bus sharing), and is connected again after a link error."""

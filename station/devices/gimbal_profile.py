@@ -1,17 +1,18 @@
 """A servo drive pair's Modbus register map as data, plus the driver's vocabulary (status records, errors).
 
 The station must not import the simulated fixture, so the map of docs/gimbal-registers.md is restated here
-as `DEFAULT_PROFILE`. Another drive's layout is another `DriveProfile`, built from a dict or a TOML table
+as `DEFAULT_DRIVE_PROFILE`. Another drive's layout is another `DriveProfile`, built from a dict or a TOML table
 of the same shape (`DriveProfile.from_dict`, `DriveProfile.from_toml`).
 """
 
 from __future__ import annotations
 
-import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
+
+from station.motion_limits import AxisLimits
 
 _WIDTH = {"uint16": 1, "int16": 1, "uint32": 2, "int32": 2}
 _REQUIRED_FIELDS = ("target", "velocity", "accel", "decel", "operation", "command",
@@ -35,13 +36,10 @@ class Field:
 
 
 @dataclass(frozen=True)
-class Motion:
-    """The drive's limits, in degrees and seconds: only used to predict move durations (for timeouts) and
-    to know where HOME goes. Zero in a move's velocity/accel/decel means these defaults, as on the drive."""
+class DriveMotion(AxisLimits):
+    """The drive's limits (the gimbal's, station.motion_limits) and its homing, in degrees and seconds: only
+    used to predict move durations (for timeouts) and to know where HOME goes."""
 
-    max_velocity: float = 180.0
-    max_accel: float = 360.0
-    max_decel: float = 360.0
     home_velocity: float = 30.0
     home_position: float = 0.0
 
@@ -57,7 +55,7 @@ class DriveProfile:
     commands: Mapping[str, int]  # command name -> bit value of the command register
     status_bits: Mapping[str, int]  # status name -> bit number of the status register
     alarm_codes: Mapping[str, int]  # alarm name -> code of the alarm register
-    motion: Motion = field(default_factory=Motion)
+    motion: DriveMotion = field(default_factory=DriveMotion)
     tolerance_deg: float = 0.01  # a move must end with the encoder this close to its target
     move_in_one_write: bool = True  # the gaps of the move block are reserved and accept writes
 
@@ -70,8 +68,8 @@ class DriveProfile:
             if kind not in _WIDTH:
                 raise ValueError(f"field {name}: unknown type {kind!r}")
             flds[name] = Field(int(addr), kind)
-        known = {f.name for f in fields(Motion)}
-        motion = Motion(**{k: float(v) for k, v in d.get("motion", {}).items() if k in known})
+        known = {f.name for f in fields(DriveMotion)}
+        motion = DriveMotion(**{k: float(v) for k, v in d.get("motion", {}).items() if k in known})
         prof = cls(
             name=str(d.get("name", "drive")),
             scale=float(d["scale"]),
@@ -158,20 +156,7 @@ class DriveProfile:
 
     def move_time(self, distance: float, velocity: float, accel: float, decel: float) -> float:
         """Predicted duration (s) of a rest-to-rest move; 0 or too-high parameters mean the drive's limit."""
-        m = self.motion
-        v = min(velocity or m.max_velocity, m.max_velocity)
-        a, dc = min(accel or m.max_accel, m.max_accel), min(decel or m.max_decel, m.max_decel)
-        return trapezoid_time(distance, v, a, dc)
-
-
-def trapezoid_time(distance: float, vmax: float, acc: float, dec: float) -> float:
-    """Duration of a rest-to-rest trapezoid (a triangle when too short to reach `vmax`)."""
-    d = abs(distance)
-    ramp = vmax * vmax / (2 * acc) + vmax * vmax / (2 * dec)
-    if d >= ramp:
-        return vmax / acc + vmax / dec + (d - ramp) / vmax
-    peak = math.sqrt(d / (1 / (2 * acc) + 1 / (2 * dec)))
-    return peak / acc + peak / dec
+        return self.motion.move_time(distance, velocity, accel, decel)
 
 
 _STATUS_NAMES = ("READY", "ENABLED", "MOVING", "IN_POSITION", "HOMED", "ALARM", "ESTOP",
@@ -280,7 +265,7 @@ class PositionError(GimbalError):
     """The drive reported IN_POSITION but the encoder is outside the profile's tolerance of the target."""
 
 
-DEFAULT_PROFILE = DriveProfile(
+DEFAULT_DRIVE_PROFILE = DriveProfile(
     name="nt-sim-servo",
     scale=1000.0,
     word_order="high_first",

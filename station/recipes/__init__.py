@@ -4,21 +4,17 @@ See docs/recipes.md."""
 from .compiler import MANUAL_ORDER, compile_recipe
 from .errors import RecipeError
 from .measurements import REQUIRED_MEASUREMENTS, Measurement, expected_measurements, plan_measurements
-from .motion import DEFAULT_PROFILE, AxisLimits, MotionProfile, trapezoid_time
 from .poses import FACE_POSES, face_at
 from .predict import OVERHEAD_S, Prediction, predict
 from .schema import MAX_TURN_VELOCITY_DPS
 
 __all__ = [
-    "DEFAULT_PROFILE",
     "FACE_POSES",
     "MANUAL_ORDER",
     "MAX_TURN_VELOCITY_DPS",
     "OVERHEAD_S",
     "REQUIRED_MEASUREMENTS",
-    "AxisLimits",
     "Measurement",
-    "MotionProfile",
     "Prediction",
     "RecipeError",
     "compile_recipe",
@@ -26,5 +22,4 @@ __all__ = [
     "face_at",
     "plan_measurements",
     "predict",
-    "trapezoid_time",
 ]

@@ -6,11 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from station.engine.plan import Limit, Plan
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS, GimbalLimits
 
 from .errors import RecipeError
 from .loader import load_recipe
 from .measurements import expected_measurements, resolve_limits
-from .motion import MotionProfile, NoRoute
+from .motion import NoRoute
 from .optimise import optimise_steps
 from .predict import optimiser_cost
 from .sequence import MANUAL_ORDER, Sequencer
@@ -20,14 +21,14 @@ __all__ = ["CAPTURE_SECONDS", "MANUAL_ORDER", "compile_recipe"]
 CAPTURE_SECONDS = 2.0  # the unit's own capture: 1000 samples in 2 s
 
 
-def compile_recipe(path: str | Path, motion_profile: MotionProfile | None = None) -> tuple[Plan, list[str]]:
+def compile_recipe(path: str | Path, gimbal: GimbalLimits = DEFAULT_GIMBAL_LIMITS) -> tuple[Plan, list[str]]:
     """The plan of the recipe at `path` and warnings (things that run but are probably not meant).
-    With `[motion] optimise` (the default) the plan is the motion optimiser's, for `motion_profile`'s gimbal."""
+    With `[motion] optimise` (the default) the plan is the motion optimiser's, for a `gimbal` with these limits."""
     rf, sha = load_recipe(path)
     c = _sequence(str(path), rf, rf.steps)  # the recipe as written: its errors name its own steps
     if rf.motion.optimise:
         try:
-            steps = optimise_steps(rf, optimiser_cost(motion_profile))
+            steps = optimise_steps(rf, optimiser_cost(gimbal))
         except NoRoute as e:
             c.warnings.append(f"motion: not optimised ({e}); the steps run as written")
         else:

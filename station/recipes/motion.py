@@ -1,5 +1,4 @@
-"""Motion-time math for the gimbal (our own, not the fixture's): rest-to-rest trapezoids with equal
-acceleration and deceleration, which is what the driver commands (decel = accel); and the route solver that
+"""The route solver for the gimbal's motion (the limits and a move's time are station.motion_limits'): it
 orders a plan's free captures, picks each one's equivalent gimbal angles and its turns' directions so the
 gimbal spends the least time moving (used by the optimiser for a plan and by the predictor for its bound).
 
@@ -10,55 +9,18 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS, AxisLimits, GimbalLimits
 
 Pose = tuple[float, float]  # (outer, inner) in degrees, R = Rx(outer)·Ry(inner)
 
 
-@dataclass(frozen=True)
-class AxisLimits:
-    max_velocity: float = 180.0  # deg/s; the drive clamps anything faster to this
-    max_accel: float = 360.0  # deg/s²
-
-
-@dataclass(frozen=True)
-class MotionProfile:
-    """What the bay's gimbal can do; the default is the NT drive pair (and the simulator's default)."""
-
-    outer: AxisLimits = field(default_factory=AxisLimits)
-    inner: AxisLimits = field(default_factory=AxisLimits)
-
-    def axis(self, name: str) -> AxisLimits:
-        return self.outer if name in ("outer", "x") else self.inner
-
-
-DEFAULT_PROFILE = MotionProfile()
-
-
-def trapezoid_time(distance: float, velocity: float, accel: float) -> float:
-    """Seconds for a rest-to-rest move of |distance| degrees: cruise at `velocity` if it is reached,
-    else a triangle that peaks at sqrt(d·a)."""
-    d = abs(distance)
-    if d == 0:
-        return 0.0
-    if d >= velocity * velocity / accel:  # accelerating and braking together cover v²/a
-        return d / velocity + velocity / accel
-    return 2.0 * math.sqrt(d / accel)
-
-
 def axis_time(distance: float, velocity: float, accel: float, limits: AxisLimits) -> float:
-    """As the drive would run it: the requested velocity and accel, clamped to the axis' maxima."""
-    return trapezoid_time(distance, min(velocity, limits.max_velocity), min(accel, limits.max_accel))
-
-
-def _trapezoids(d: np.ndarray, velocity: float, accel: float) -> np.ndarray:
-    """trapezoid_time over an array of distances."""
-    d = np.abs(d)
-    cruise = d / velocity + velocity / accel
-    triangle = 2.0 * np.sqrt(d / accel)
-    return np.where(d >= velocity * velocity / accel, cruise, triangle)
+    """As the drive runs a recipe's motion: the engine commands decel = accel, each clamped to the axis'."""
+    return limits.move_time(distance, velocity, accel, accel)
 
 
 # --- the route problem ------------------------------------------------------------------------------------
@@ -122,7 +84,7 @@ class RouteCost:
     and the fixed command cost of every move and turn actually commanded. `at_max`: every motion at the
     axes' maxima (turns also at most `turn_velocity_cap`, the gyro's range), nothing else: the lower bound."""
 
-    profile: MotionProfile = DEFAULT_PROFILE
+    gimbal: GimbalLimits = DEFAULT_GIMBAL_LIMITS
     move_extra: float = 0.0
     turn_extra: float = 0.0
     at_max: bool = False
@@ -131,10 +93,9 @@ class RouteCost:
     def moves(self, src: np.ndarray, dst: np.ndarray, leg: Leg, always: bool) -> np.ndarray:
         """(len(src), len(dst)) seconds from each pose to each; both axes at once, so the slower one counts."""
         t = np.zeros((len(src), len(dst)))
-        for k, lim in enumerate((self.profile.outer, self.profile.inner)):
-            v, a = (lim.max_velocity, lim.max_accel) if self.at_max else (
-                min(leg.velocity, lim.max_velocity), min(leg.accel, lim.max_accel))
-            t = np.maximum(t, _trapezoids(dst[None, :, k] - src[:, None, k], v, a))
+        for k, lim in enumerate((self.gimbal.outer, self.gimbal.inner)):
+            d = dst[None, :, k] - src[:, None, k]
+            t = np.maximum(t, lim.move_time(d) if self.at_max else lim.move_time(d, leg.velocity, leg.accel, leg.accel))
         if self.at_max:
             return t
         extra = self.move_extra + leg.settle
@@ -144,9 +105,9 @@ class RouteCost:
         return np.where(moved, t + extra, 0.0)
 
     def spin(self, item: Spin) -> float:
-        lim = self.profile.axis(item.axis)
+        lim = self.gimbal.axis(item.axis)
         if self.at_max:
-            return trapezoid_time(item.degrees, min(lim.max_velocity, self.turn_velocity_cap), lim.max_accel)
+            return lim.move_time(item.degrees, min(lim.max_velocity, self.turn_velocity_cap))
         return axis_time(item.degrees, item.leg.velocity, item.leg.accel, lim) + self.turn_extra + item.leg.settle
 
 
@@ -193,12 +154,15 @@ def _shifts(angle: float, travel: float) -> list[float]:
 
 
 def solve(segments: Sequence[Sequence[Item] | Group], cost: RouteCost, start: Pose = (0.0, 0.0),
-          travel: float = 400.0, alternate: bool = True) -> Route:
+          travel: float | None = None, alternate: bool = True) -> Route:
     """The cheapest route: segments in their order, each segment's items in any order (one item: fixed).
 
     Exact: a dynamic programme over (items done, pose), Held-Karp style, with every candidate pose. With
     `alternate`, each axis' free turns alternate in direction (both starting directions are tried); without,
-    each free turn's direction is free on its own (a relaxation, for a bound)."""
+    each free turn's direction is free on its own (a relaxation, for a bound). `travel`: ± degrees either axis
+    may reach (default: the cost's gimbal's)."""
+    if travel is None:
+        travel = cost.gimbal.travel
     segments = [s if isinstance(s, Group) else Group(tuple(s)) for s in segments]
     axes = sorted({it.axis for seg in segments for it in seg.items if isinstance(it, Spin) and it.free})
     best: _Solved | None = None

@@ -41,7 +41,7 @@ from station.engine.plan import MODEL_SETTLE_FALLBACK_S, Calibrate, Move, Plan, 
 from . import schema as s
 from .motion import Goto, Group, Item, Leg, Spin, Visit, equivalent_poses, solve
 from .motion import RouteCost as RouteCost
-from .poses import FACE_POSES, TRAVEL_LIMIT_DEG
+from .poses import FACE_POSES
 
 FREE_CALIBRATE_PHASES = ("face-pass1", "face-pass2")
 
@@ -94,9 +94,11 @@ def _item(st: s.StepBase, m: s.MotionSection, verified: bool, travel: float) -> 
     return Visit(equivalent_poses(pose, travel, m.mirror_poses), leg)
 
 
-def optimise_steps(rf: s.RecipeFile, cost: RouteCost, travel: float = TRAVEL_LIMIT_DEG) -> list[s.StepBase]:
+def optimise_steps(rf: s.RecipeFile, cost: RouteCost) -> list[s.StepBase]:
     """The recipe's steps reordered within their free groups, each capture at its chosen equivalent pose and
-    each full turn in its chosen direction. Raises motion.NoRoute if no route stays within `travel`."""
+    each full turn in its chosen direction. Raises motion.NoRoute if no route stays within the travel of the
+    cost's gimbal."""
+    travel = cost.gimbal.travel
     steps = list(rf.steps)
     runs = segments_of(steps)
     segments: list[Group] = []
@@ -145,7 +147,7 @@ def optimise_steps(rf: s.RecipeFile, cost: RouteCost, travel: float = TRAVEL_LIM
     return out
 
 
-def plan_segments(plan: Plan, mirror: bool, travel: float = TRAVEL_LIMIT_DEG) -> list[list[Item]]:
+def plan_segments(plan: Plan, mirror: bool, travel: float) -> list[list[Item]]:
     """The route problem of a compiled plan, with the same free groups as optimise_steps (for the lower bound).
 
     From the plan alone a recipe's explicit settle steps and in-place captures cannot be told apart from the

@@ -9,8 +9,6 @@ import math
 
 import numpy as np
 
-TRAVEL_LIMIT_DEG = 400.0  # the gimbal's cable wrap, both axes
-
 # face that is up -> (outer, inner) in degrees
 FACE_POSES: dict[str, tuple[float, float]] = {
     "+z": (0.0, 0.0),

@@ -19,8 +19,9 @@ from station.engine.plan import (
     VerifyPose,
     VerifyTurn,
 )
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS, GimbalLimits
 
-from .motion import DEFAULT_PROFILE, MotionProfile, NoRoute, RouteCost, axis_time, solve
+from .motion import NoRoute, RouteCost, axis_time, solve
 from .schema import MAX_TURN_VELOCITY_DPS
 
 # Fixed cost of each command beyond its capture or motion, in seconds. Estimates, to be replaced by measured
@@ -43,9 +44,9 @@ OVERHEAD_S: dict[type, float] = {
 START_POSE = (0.0, 0.0)  # the engine starts a run from the park pose (level)
 
 
-def optimiser_cost(profile: MotionProfile | None = None) -> RouteCost:
+def optimiser_cost(gimbal: GimbalLimits = DEFAULT_GIMBAL_LIMITS) -> RouteCost:
     """What the motion optimiser minimises: the motion, settling and command overhead this module predicts."""
-    return RouteCost(profile or DEFAULT_PROFILE, move_extra=OVERHEAD_S[Move], turn_extra=OVERHEAD_S[Turn])
+    return RouteCost(gimbal, move_extra=OVERHEAD_S[Move], turn_extra=OVERHEAD_S[Turn])
 
 
 @dataclass(frozen=True)
@@ -72,8 +73,7 @@ class Prediction:
         }
 
 
-def predict(plan: Plan, motion_profile: MotionProfile | None = None) -> Prediction:
-    prof = motion_profile or DEFAULT_PROFILE
+def predict(plan: Plan, gimbal: GimbalLimits = DEFAULT_GIMBAL_LIMITS) -> Prediction:
     pos = list(START_POSE)
     captures = motion = settling = overhead = 0.0
     per_step: list[float] = []
@@ -81,7 +81,7 @@ def predict(plan: Plan, motion_profile: MotionProfile | None = None) -> Predicti
     for step in plan.steps:
         cap, mot = _capture(step, plan), 0.0
         if isinstance(step, Move | Turn):
-            mot, _, pos = _motion(step, pos, prof)
+            mot, _, pos = _motion(step, pos, gimbal)
             still = 0.0
         settle = step.seconds if isinstance(step, Settle) else 0.0
         if isinstance(step, VerifyPose):  # the engine waits for the unit's filter before the window
@@ -91,7 +91,7 @@ def predict(plan: Plan, motion_profile: MotionProfile | None = None) -> Predicti
         captures, motion = captures + cap, motion + mot
         settling, overhead = settling + settle, overhead + extra
         per_step.append(cap + mot + settle + extra)
-    least = least_motion(plan, prof)
+    least = least_motion(plan, gimbal)
     return Prediction(
         total=captures + motion + settling + overhead,
         captures=captures,
@@ -104,7 +104,7 @@ def predict(plan: Plan, motion_profile: MotionProfile | None = None) -> Predicti
     )
 
 
-def least_motion(plan: Plan, motion_profile: MotionProfile | None = None) -> float:
+def least_motion(plan: Plan, gimbal: GimbalLimits = DEFAULT_GIMBAL_LIMITS) -> float:
     """Seconds of motion no route through this plan's captures can beat on this gimbal: the optimum over every
     order of the free groups, every equivalent pose and every turn direction (each on its own: no alternation),
     with every move and turn at the axes' maxima (a turn also within the gyro's range) and no settle or command
@@ -113,20 +113,19 @@ def least_motion(plan: Plan, motion_profile: MotionProfile | None = None) -> flo
     if the route problem has no solution."""
     from .optimise import plan_segments  # optimise imports the plan's step types too; keep the import local
 
-    prof = motion_profile or DEFAULT_PROFILE
-    cost = RouteCost(prof, at_max=True, turn_velocity_cap=MAX_TURN_VELOCITY_DPS)
+    cost = RouteCost(gimbal, at_max=True, turn_velocity_cap=MAX_TURN_VELOCITY_DPS)
     try:
-        return solve(plan_segments(plan, bool(plan.settings.get("mirror_poses", False))), cost,
+        return solve(plan_segments(plan, bool(plan.settings.get("mirror_poses", False)), gimbal.travel), cost,
                      start=START_POSE, alternate=False).seconds
     except NoRoute:
-        return _fastest(plan, prof)
+        return _fastest(plan, gimbal)
 
 
-def _fastest(plan: Plan, prof: MotionProfile) -> float:
+def _fastest(plan: Plan, gimbal: GimbalLimits) -> float:
     pos, total = list(START_POSE), 0.0
     for step in plan.steps:
         if isinstance(step, Move | Turn):
-            _, fast, pos = _motion(step, pos, prof)
+            _, fast, pos = _motion(step, pos, gimbal)
             total += fast
     return total
 
@@ -139,7 +138,7 @@ def _capture(step: Step, plan: Plan) -> float:
     return 0.0
 
 
-def _motion(step: Move | Turn, pos: list[float], prof: MotionProfile) -> tuple[float, float, list[float]]:
+def _motion(step: Move | Turn, pos: list[float], gimbal: GimbalLimits) -> tuple[float, float, list[float]]:
     """(seconds as commanded, seconds at the gimbal's maxima, the pose after)."""
     if isinstance(step, Move):
         target = [step.outer, step.inner]
@@ -148,9 +147,9 @@ def _motion(step: Move | Turn, pos: list[float], prof: MotionProfile) -> tuple[f
         target = list(pos)
         target[k] += step.degrees
     slow = fast = 0.0
-    for k, limits in enumerate((prof.outer, prof.inner)):
+    for k, axis in enumerate((gimbal.outer, gimbal.inner)):
         d = target[k] - pos[k]
         # both axes run at once: the move lasts as long as its slower axis
-        slow = max(slow, axis_time(d, step.velocity, step.accel, limits))
-        fast = max(fast, axis_time(d, limits.max_velocity, limits.max_accel, limits))
+        slow = max(slow, axis_time(d, step.velocity, step.accel, axis))
+        fast = max(fast, axis.move_time(d))
     return slow, fast, target

@@ -7,7 +7,9 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainValidator, model_validator
 
-from .poses import FACES, TRAVEL_LIMIT_DEG
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS
+
+from .poses import FACES
 
 # The gyro reads ±300 °/s full scale. A turn at ≤ 250 °/s leaves room for a bias of up to 15 °/s, a scale
 # error of 5 % and cross-axis coupling before the reading clips, which would corrupt the turn's integral.
@@ -21,8 +23,9 @@ assert set(FACES) == set(Face.__args__)  # the schema's faces are the pose table
 
 
 def _within_wrap(v: float) -> float:
-    if abs(v) > TRAVEL_LIMIT_DEG:
-        raise ValueError(f"must be within ±{TRAVEL_LIMIT_DEG:g}° (cable wrap), got {v:g}")
+    travel = DEFAULT_GIMBAL_LIMITS.travel  # a recipe is written for the NT gimbal
+    if abs(v) > travel:
+        raise ValueError(f"must be within ±{travel:g}° (cable wrap), got {v:g}")
     return v
 
 

@@ -17,11 +17,11 @@ from station.engine.plan import (
     VerifyPose,
     VerifyTurn,
 )
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS
 
 from . import schema as s
 from .errors import RecipeError
-from .motion import DEFAULT_PROFILE
-from .poses import FACE_POSES, FACES, TRAVEL_LIMIT_DEG, face_at, is_roll_axis
+from .poses import FACE_POSES, FACES, face_at, is_roll_axis
 
 # The manual's order of the one calibration command (sections 5.5.1-5.5.4).
 MANUAL_ORDER: tuple[str, ...] = (
@@ -89,13 +89,13 @@ class Sequencer:
                 f"sensor's x; inner is at {self.pos[1]:g}°",
             )
         end = self.pos[k] + st.degrees
-        if abs(end) > TRAVEL_LIMIT_DEG:
+        if abs(end) > DEFAULT_GIMBAL_LIMITS.travel:
             name = "outer" if k == 0 else "inner"
             raise self.fail(
                 i,
                 "degrees",
                 f"turns {name} from {self.pos[k]:g}° to {end:g}°, beyond "
-                f"±{TRAVEL_LIMIT_DEG:g}° (cable wrap); turn the other way or move back first",
+                f"±{DEFAULT_GIMBAL_LIMITS.travel:g}° (cable wrap); turn the other way or move back first",
             )
         if self.integrating:
             want = MANUAL_ORDER[self.cal][-1]
@@ -241,7 +241,7 @@ class Sequencer:
         self.settle_after(st.settle, a, moved)
 
     def warn_fast(self, i: int, v: float, a: float) -> None:
-        lim = DEFAULT_PROFILE.outer
+        lim = DEFAULT_GIMBAL_LIMITS.outer
         if v > lim.max_velocity or a > lim.max_accel:
             self.warnings.append(
                 f"steps[{i}]: {v:g} °/s, {a:g} °/s² exceed the gimbal's "
@@ -252,8 +252,10 @@ class Sequencer:
         """The settle after a motion: the step's own or [motion]'s seconds, or with `settle = "model"` the
         fixture model's for this motion's deceleration (the drive's: the commanded one within its maximum)."""
         if override is None and self.m.settle == "model":
-            lims = (DEFAULT_PROFILE.outer, DEFAULT_PROFILE.inner)
-            decel = tuple(min(accel, lim.max_accel) if m else 0.0 for m, lim in zip(moved, lims, strict=True))
+            # the engine commands decel = accel; each drive brakes at that within its maximum
+            g = DEFAULT_GIMBAL_LIMITS
+            decel = (min(accel, g.outer.max_decel) if moved[0] else 0.0,
+                     min(accel, g.inner.max_decel) if moved[1] else 0.0)
             self.emit(Settle(MODEL_SETTLE_FALLBACK_S, f"settle (fixture model; {MODEL_SETTLE_FALLBACK_S:g} s "
                              "without one)", decel=decel))
             return

@@ -15,7 +15,7 @@ import pytest
 from fixtures.clock import SimClock
 from fixtures.gimbal import NT_DRIVE_PROFILE, AxisSettings, Gimbal, GimbalServer
 from station.devices.gimbal import (
-    DEFAULT_PROFILE,
+    DEFAULT_DRIVE_PROFILE,
     DriveProfile,
     GimbalDriver,
     GimbalFault,
@@ -23,7 +23,8 @@ from station.devices.gimbal import (
     MoveInterrupted,
     MoveTimeout,
 )
-from station.devices.gimbal_profile import Motion, trapezoid_time
+from station.devices.gimbal_profile import DriveMotion
+from station.motion_limits import trapezoid_time
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -62,9 +63,9 @@ async def until(pred, wall_s=WALL):
 
 # ---- the profile as data ------------------------------------------------------------------------------
 def test_default_profile_is_the_documented_map():
-    assert DriveProfile.from_dict(NT_DRIVE_PROFILE) == DEFAULT_PROFILE
+    assert DriveProfile.from_dict(NT_DRIVE_PROFILE) == DEFAULT_DRIVE_PROFILE
     s = AxisSettings()
-    assert DEFAULT_PROFILE.motion == Motion(s.max_velocity, s.max_accel, s.max_decel, s.home_velocity, 0.0)
+    assert DEFAULT_DRIVE_PROFILE.motion == DriveMotion(s.max_velocity, s.max_accel, s.max_decel, s.home_velocity, 0.0)
 
 
 def test_profile_from_toml_and_codec():
@@ -95,7 +96,7 @@ def test_profile_from_toml_and_codec():
     p = DriveProfile.from_toml(text, "drive")
     assert p.units == {"outer": 5, "inner": 7} and p.motion.max_velocity == 90.0
     assert p.encode(-37500, "int32") == [0x6D84, 0xFFFF]
-    assert DEFAULT_PROFILE.encode(-37500, "int32") == [0xFFFF, 0x6D84]
+    assert DEFAULT_DRIVE_PROFILE.encode(-37500, "int32") == [0xFFFF, 0x6D84]
     assert p.decode([0x6D84, 0xFFFF], "int32") == -37500
     assert p.alarm_name(9) == "OOPS" and p.alarm_name(3) == "ALARM_3"
     with pytest.raises(ValueError, match="lacks"):

@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from station.clock import Clock
-from station.devices.gimbal_profile import DEFAULT_PROFILE, AxisStatus, GimbalFault, GimbalStatus
+from station.devices.gimbal_profile import DEFAULT_DRIVE_PROFILE, AxisStatus, GimbalFault, GimbalStatus
 from station.devices.stream_buffer import StreamBuffer
 from station.devices.unit import UnitNak
 from station.protocol.messages import (
@@ -37,8 +37,8 @@ from station.protocol.samples import SampleBlock, sample_dtype
 
 CAPTURE_TICKS = 1000  # the firmware's capture: 2 s at 500 Hz
 FEED_WALL_S = 0.005  # how often a streaming fake unit hands its new samples to its buffer
-BITS = DEFAULT_PROFILE.status_bits
-CODES = DEFAULT_PROFILE.alarm_codes
+BITS = DEFAULT_DRIVE_PROFILE.status_bits
+CODES = DEFAULT_DRIVE_PROFILE.alarm_codes
 
 
 class FakeMotion:

@@ -16,10 +16,11 @@ from fixtures.kinematics import gravity_in, plate_rates, plate_rotation
 from fixtures.unit.calset import CalSet
 from fixtures.unit.procedure import CAPTURE_SAMPLES, QUARTER, Capture, Procedure
 from station.engine.plan import Calibrate, Move, Turn, VerifyPose, VerifyTurn
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS, AxisLimits, GimbalLimits
 from station.protocol.messages import CalResult, CalState
-from station.recipes import MANUAL_ORDER, MAX_TURN_VELOCITY_DPS, AxisLimits, MotionProfile, compile_recipe, predict
+from station.recipes import MANUAL_ORDER, MAX_TURN_VELOCITY_DPS, compile_recipe, predict
 from station.recipes.motion import Goto, Leg, RouteCost, Spin, Visit, equivalent_poses, solve
-from station.recipes.poses import FACE_POSES, TRAVEL_LIMIT_DEG, face_at
+from station.recipes.poses import FACE_POSES, face_at
 from station.recipes.schema import GYRO_FULL_SCALE_DPS
 
 from .helpers import STANDARD, standard_text, write
@@ -121,7 +122,7 @@ def test_the_simulated_firmware_accepts_every_command(plans, which):
 @pytest.mark.parametrize("which", ["on", "off", "mirror"])
 def test_within_travel_and_gyro_range(plans, which):
     for s, pos, before in _walk(plans[which]):
-        assert max(abs(pos[0]), abs(pos[1])) <= TRAVEL_LIMIT_DEG
+        assert max(abs(pos[0]), abs(pos[1])) <= DEFAULT_GIMBAL_LIMITS.travel
         if isinstance(s, Turn):
             # the whole rate on one gyro axis, within its range with margin for bias and scale error
             assert s.velocity <= MAX_TURN_VELOCITY_DPS < GYRO_FULL_SCALE_DPS
@@ -167,8 +168,8 @@ def test_mirror_poses_do_no_worse(plans):
 
 
 def test_a_slower_gimbal_gets_its_own_route():
-    slow_inner = MotionProfile(inner=AxisLimits(30.0, 60.0))
-    plan, _ = compile_recipe(STANDARD, motion_profile=slow_inner)
+    slow_inner = GimbalLimits(inner=AxisLimits(30.0, 60.0, 60.0))
+    plan, _ = compile_recipe(STANDARD, gimbal=slow_inner)
     assert predict(plan, slow_inner).total <= predict(compile_recipe(STANDARD)[0], slow_inner).total
 
 
@@ -235,7 +236,7 @@ def test_solver_is_exact_and_legal(poses, travel, vel, acc, spin, mirror):
     if spin:
         segs[1] = [*group, Spin(spin, 360.0, Leg(120.0, 360.0), free=True, inner_step=360.0)]
     segs.append([Goto((0.0, 0.0), leg)])
-    prof = MotionProfile(outer=AxisLimits(vel, acc), inner=AxisLimits(vel / 2, acc))
+    prof = GimbalLimits(outer=AxisLimits(vel, acc, acc), inner=AxisLimits(vel / 2, acc, acc))
     cost = RouteCost(prof, move_extra=0.15, turn_extra=0.15)
     try:
         route = solve(segs, cost, travel=travel)

@@ -10,17 +10,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from station.engine.plan import FILTER_SETTLE_S, Calibrate, Move, Settle, Turn, VerifyPose, VerifyTurn
+from station.motion_limits import AxisLimits, GimbalLimits, trapezoid_time
 from station.recipes import (
     FACE_POSES,
     MANUAL_ORDER,
     OVERHEAD_S,
-    AxisLimits,
-    MotionProfile,
     compile_recipe,
     face_at,
     plan_measurements,
     predict,
-    trapezoid_time,
 )
 
 from .helpers import STANDARD
@@ -87,6 +85,13 @@ def test_trapezoid_by_hand():
     # 60° never reaches 180 °/s: a triangle of two halves of 30° each, t = 2·sqrt(30·2/360)
     assert trapezoid_time(-60.0, 180.0, 360.0) == pytest.approx(2 * math.sqrt(60 / 360))
     assert trapezoid_time(0.0, 180.0, 360.0) == 0.0
+    # braking at another rate than the acceleration: 0.5 s up to 180 °/s (45°), 0.25 s down (22.5°), 112.5° cruising
+    assert trapezoid_time(180.0, 180.0, 360.0, 720.0) == pytest.approx(0.5 + 0.25 + 112.5 / 180)
+    # equal ramps are the textbook formulas exactly (the predictions must not move by a rounding), arrays too
+    d = np.array([0.0, 7.3, 60.0, 89.9, 90.0, 133.7, 720.0])
+    by_hand = np.where(d >= 180.0 * 180.0 / 360.0, d / 180.0 + 180.0 / 360.0, 2.0 * np.sqrt(d / 360.0))
+    assert [trapezoid_time(float(x), 180.0, 360.0) for x in d] == list(by_hand)
+    assert list(trapezoid_time(-d, 180.0, 360.0)) == list(by_hand)
 
 
 def test_predicted_duration_is_plausible(compiled):
@@ -122,7 +127,7 @@ def test_predicted_duration_is_plausible(compiled):
 
 def test_slower_gimbal_takes_longer_and_clamps(compiled):
     plan, _ = compiled
-    slow = MotionProfile(outer=AxisLimits(90.0, 180.0), inner=AxisLimits(90.0, 180.0))
+    slow = GimbalLimits(outer=AxisLimits(90.0, 180.0, 180.0), inner=AxisLimits(90.0, 180.0, 180.0))
     base, s = predict(plan), predict(plan, slow)
     assert s.motion > base.motion and s.lower_bound > base.lower_bound
     assert s.captures == base.captures and s.settling == base.settling

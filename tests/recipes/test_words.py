@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from station.devices.gimbal_profile import DEFAULT_PROFILE
+from station.devices.gimbal_profile import DEFAULT_DRIVE_PROFILE
 from station.protocol.messages import CalResult
 from station.recipes.measurements import REQUIRED_MEASUREMENTS
 from station.recipes.words import CODE_WORDS, MEASUREMENT_WORDS, explain, words_for
@@ -23,7 +23,7 @@ MEASUREMENT = re.compile(r"^[a-z]+(\.[a-z0-9_]+)+$")  # a measurement's name use
 EMITTERS = {"fail", "_refuse", "fault", "_fault", "RunInterrupted", "_gimbal_interrupt"}
 # codes made from a device's own names: f"GIMBAL_{alarm}" and f"CAL_{result}"
 FAMILIES = {
-    "GIMBAL_": [*DEFAULT_PROFILE.alarm_codes, "ESTOP"],
+    "GIMBAL_": [*DEFAULT_DRIVE_PROFILE.alarm_codes, "ESTOP"],
     "CAL_": [r.name for r in CalResult if r not in (CalResult.OK, CalResult.PENDING, CalResult.NONE)],
 }
 
