@@ -1,7 +1,9 @@
 """Faces and poses of the two-axis gimbal, R = Rx(outer)·Ry(inner) (sensor to world, world z up).
 
 The face table is the manual's interpretation; `face_at` computes which face is up from the rotation
-itself, so the table is checked by the math (see tests) and a hand-written pose against the face it claims."""
+itself, so the table is checked by the math (see tests) and a hand-written pose against the face it claims.
+The faces themselves, their names and order, are the unit's (station.protocol.messages.FACES, whose index is
+the wire value): the table has one pose for each of them, in that order (tests/recipes/test_standard.py)."""
 
 from __future__ import annotations
 
@@ -18,7 +20,6 @@ FACE_POSES: dict[str, tuple[float, float]] = {
     "+x": (0.0, -90.0),
     "-x": (0.0, 90.0),
 }
-FACES = tuple(FACE_POSES)
 
 # A face counts as up when the sensor axis is within this of world up: the unit's own face detector wants
 # the axis within ~37° (|a| ≥ 0.8 g); a recipe pose should be a clean face, so we ask for much less.

@@ -3,13 +3,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainValidator, model_validator
 
 from station.motion_limits import DEFAULT_GIMBAL_LIMITS
-
-from .poses import FACES
+from station.protocol.messages import FACES
 
 # The gyro reads ±300 °/s full scale. A turn at ≤ 250 °/s leaves room for a bias of up to 15 °/s, a scale
 # error of 5 % and cross-axis coupling before the reading clips, which would corrupt the turn's integral.
@@ -18,8 +17,9 @@ MAX_TURN_VELOCITY_DPS = 250.0
 STREAM_BASE_HZ = 500  # the unit samples at 500 Hz and can only stream an integer decimation of it
 PHASES = ("gyro-bias", "gyro-scale-start", "turn-x", "turn-y", "face-pass1", "face-pass2")
 
+# A Literal must be spelled out for the type checker and pydantic; it is the unit's list of faces
 Face = Literal["+z", "-z", "+y", "-y", "+x", "-x"]
-assert set(FACES) == set(Face.__args__)  # the schema's faces are the pose table's faces
+assert get_args(Face) == FACES
 
 
 def _within_wrap(v: float) -> float:

@@ -18,10 +18,11 @@ from station.engine.plan import (
     VerifyTurn,
 )
 from station.motion_limits import DEFAULT_GIMBAL_LIMITS
+from station.protocol.messages import FACES
 
 from . import schema as s
 from .errors import RecipeError
-from .poses import FACE_POSES, FACES, face_at, is_roll_axis
+from .poses import FACE_POSES, face_at, is_roll_axis
 
 # The manual's order of the one calibration command (sections 5.5.1-5.5.4).
 MANUAL_ORDER: tuple[str, ...] = (

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from station.engine.plan import FILTER_SETTLE_S, Calibrate, Move, Settle, Turn, VerifyPose, VerifyTurn
 from station.motion_limits import AxisLimits, GimbalLimits, trapezoid_time
+from station.protocol.messages import FACES
 from station.recipes import (
     FACE_POSES,
     MANUAL_ORDER,
@@ -70,6 +71,7 @@ def test_every_produced_measurement_has_a_limit(compiled):
 
 def test_face_table_agrees_with_an_independent_rotation():
     """R = Rx(outer)·Ry(inner) maps sensor to world; the face up is the sensor axis along world +z."""
+    assert tuple(FACE_POSES) == FACES  # a pose for each of the unit's faces, in the unit's order
     for face, (outer, inner) in FACE_POSES.items():
         r = Rotation.from_euler("x", outer, degrees=True) * Rotation.from_euler("y", inner, degrees=True)
         up = r.inv().apply([0.0, 0.0, 1.0])
