@@ -16,7 +16,7 @@ from station import calib
 from station.calib.accel import polar_tilt
 from station.protocol.messages import ACCEL_LSB_G, GYRO_LSB_DPS, TEMP_LSB_C, TEMP_OPEN_RAW, TICK_HZ, CalResult
 from station.recording.layout import UnitRecording, Window
-from station.results import Limit, Measurement, Outcome, Parameter, judge
+from station.results import Limit, MeasuredValue, Outcome, Parameter, judge
 
 T_REF_C = 25.0
 AXES3, AXES2 = ("x", "y", "z"), ("x", "y")
@@ -32,7 +32,7 @@ PARAM_UNITS = {"gyro.bias": "deg/s", "gyro.scale": "", "accel.bias": "g", "accel
 @dataclass
 class UnitAnalysis:
     parameters: list[Parameter] = field(default_factory=list)
-    measurements: list[Measurement] = field(default_factory=list)
+    measurements: list[MeasuredValue] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
 
@@ -323,7 +323,7 @@ def noise_behind_rejections(rec: UnitRecording, windows: list[Window], limits: d
     trip it though the plate is still: then the noise, not a knock, is the reason to report. A knock (or the
     fixture's ring after a move) disturbs one capture, not each retry."""
     st = _Stream(rec)
-    failed: Measurement | None = None
+    failed: MeasuredValue | None = None
     for w in windows:
         if int(st.select(w.first_tick, w.last_tick).sum()) <= 10:
             return None  # a window of a few samples (a result read back from STATUS has none) proves nothing

@@ -26,7 +26,9 @@ class Limit:
 
 
 @dataclass(frozen=True)
-class Measurement:
+class MeasuredValue:
+    """One value a run measured, judged against its limits (stored as a db.models.Measurement row)."""
+
     name: str
     value: float | None
     unit: str
@@ -50,11 +52,11 @@ class Parameter:
         return asdict(self)
 
 
-def judge(name: str, value: float | None, unit: str, low: float | None, high: float | None) -> Measurement:
+def judge(name: str, value: float | None, unit: str, low: float | None, high: float | None) -> MeasuredValue:
     """PASS when the value is a finite number inside [low, high] (either bound may be open)."""
     ok = value is not None and math.isfinite(value) and (low is None or value >= low) and \
         (high is None or value <= high)
-    return Measurement(name, None if value is None else float(value), unit, low, high,
+    return MeasuredValue(name, None if value is None else float(value), unit, low, high,
                        Outcome.PASS if ok else Outcome.FAIL)
 
 
@@ -64,10 +66,10 @@ FAILURE_PRIORITY = ("temperature", "link.", "noise.", "tilt.stability", "gyro.",
                     "readback.")
 
 
-def first_failure(measurements: list[Measurement]) -> Measurement | None:
+def first_failure(measurements: list[MeasuredValue]) -> MeasuredValue | None:
     failed = [m for m in measurements if m.outcome != Outcome.PASS]
 
-    def rank(m: Measurement) -> int:
+    def rank(m: MeasuredValue) -> int:
         return next((i for i, p in enumerate(FAILURE_PRIORITY) if m.name.startswith(p)), len(FAILURE_PRIORITY))
 
     return min(failed, key=rank) if failed else None

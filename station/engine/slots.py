@@ -8,7 +8,7 @@ import numpy as np
 
 from station.devices.stream_buffer import concat_records
 from station.engine.devices import Unit
-from station.results import Measurement, Outcome, Parameter
+from station.results import MeasuredValue, Outcome, Parameter
 
 
 @dataclass
@@ -36,7 +36,7 @@ class UnitSlot:
     case_error: str | None = None  # why the case-frame set could not be computed (fails the unit once judged)
     saved: bool = False
     opened: bool = False  # the driver's port is open (closed again by cleanup)
-    measurements: list[Measurement] = field(default_factory=list)
+    measurements: list[MeasuredValue] = field(default_factory=list)
     parameters: list[Parameter] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 

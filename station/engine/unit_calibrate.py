@@ -21,7 +21,7 @@ from station.engine.plan import Calibrate
 from station.engine.slots import UnitSlot
 from station.engine.unit_documents import UnitDocuments, _fmt, _values, _window_dict
 from station.protocol.messages import FACES, CalResult
-from station.results import Measurement, Outcome
+from station.results import MeasuredValue, Outcome
 
 if TYPE_CHECKING:
     from station.fixture_use import FixtureUse
@@ -95,7 +95,7 @@ class CalibrateSteps(UnitDocuments):
                       f"({name.lower().replace('_', ' ')})")
             return
 
-    async def _noise_behind_moved(self, slot: UnitSlot) -> Measurement | None:
+    async def _noise_behind_moved(self, slot: UnitSlot) -> MeasuredValue | None:
         """The failing noise measurement when the rejected captures' own samples explain the rejections."""
         moved = [w for w in slot.windows if w.kind == "calibrate" and w.result == CalResult.MOVED][-2:]
         await self._wait_for_ticks({slot.slot: moved[-1].last_tick})

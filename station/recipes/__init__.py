@@ -3,7 +3,7 @@ See docs/recipes.md."""
 
 from .compiler import MANUAL_ORDER, compile_recipe
 from .errors import RecipeError
-from .measurements import REQUIRED_MEASUREMENTS, Measurement, expected_measurements, plan_measurements
+from .measurements import REQUIRED_MEASUREMENTS, MeasurementSpec, expected_measurements, plan_measurements
 from .poses import FACE_POSES, face_at
 from .predict import OVERHEAD_S, Prediction, predict
 from .schema import MAX_TURN_VELOCITY_DPS
@@ -14,7 +14,7 @@ __all__ = [
     "MAX_TURN_VELOCITY_DPS",
     "OVERHEAD_S",
     "REQUIRED_MEASUREMENTS",
-    "Measurement",
+    "MeasurementSpec",
     "Prediction",
     "RecipeError",
     "compile_recipe",

@@ -16,7 +16,9 @@ When = Literal["always", "calibration", "verify_pose", "verify_turn", "read_back
 
 
 @dataclass(frozen=True)
-class Measurement:
+class MeasurementSpec:
+    """What a measurement is, the catalog's entry for it (its values are station.results.MeasuredValue)."""
+
     unit: str
     meaning: str
     when: When  # which plan content makes the engine produce it
@@ -37,32 +39,32 @@ _CAL_PARAMS: dict[str, tuple[str, str, float | None]] = {
     "accel.tilt": ("deg", "rotation angle of the gravity matrix' orthogonal part (chip tilt)", 0.0),
 }
 
-REQUIRED_MEASUREMENTS: Mapping[str, Measurement] = {
-    **{name: Measurement(unit, f"the unit's {m}", "calibration", lower=lo)
+REQUIRED_MEASUREMENTS: Mapping[str, MeasurementSpec] = {
+    **{name: MeasurementSpec(unit, f"the unit's {m}", "calibration", lower=lo)
        for name, (unit, m, lo) in _CAL_PARAMS.items()},
     **{
-        f"agree.{name}": Measurement("z", f"(host − unit) / σ_combined for {name}", "calibration")
+        f"agree.{name}": MeasurementSpec("z", f"(host − unit) / σ_combined for {name}", "calibration")
         for name in _CAL_PARAMS
     },
-    "verify.*.roll_err": Measurement("deg", "calibrated roll − the pose's roll", "verify_pose"),
-    "verify.*.pitch_err": Measurement("deg", "calibrated pitch − the pose's pitch", "verify_pose"),
+    "verify.*.roll_err": MeasurementSpec("deg", "calibrated roll − the pose's roll", "verify_pose"),
+    "verify.*.pitch_err": MeasurementSpec("deg", "calibrated pitch − the pose's pitch", "verify_pose"),
     # |a| − 1 g: |a| ≥ 0, so never below −1 g
-    "verify.*.norm_err": Measurement("mg", "|calibrated accel| − 1 g", "verify_pose", lower=-1000.0),
-    "verify.*.err": Measurement("deg", "integrated calibrated rate − the turn's angle", "verify_turn"),
-    "noise.accel": Measurement("ug/sqrtHz", "accelerometer noise density, worst axis", "always", lower=0.0),
-    "noise.gyro": Measurement("deg/s/sqrtHz", "gyro noise density, worst axis", "always", lower=0.0),
-    "verify.*.vector_err": Measurement("mg", "calibrated accel − the pose's gravity vector, magnitude",
+    "verify.*.norm_err": MeasurementSpec("mg", "|calibrated accel| − 1 g", "verify_pose", lower=-1000.0),
+    "verify.*.err": MeasurementSpec("deg", "integrated calibrated rate − the turn's angle", "verify_turn"),
+    "noise.accel": MeasurementSpec("ug/sqrtHz", "accelerometer noise density, worst axis", "always", lower=0.0),
+    "noise.gyro": MeasurementSpec("deg/s/sqrtHz", "gyro noise density, worst axis", "always", lower=0.0),
+    "verify.*.vector_err": MeasurementSpec("mg", "calibrated accel − the pose's gravity vector, magnitude",
                                        "verify_pose", lower=0.0),
-    "tilt.stability": Measurement("deg", "rotation between the gravity directions of the two six-face passes",
+    "tilt.stability": MeasurementSpec("deg", "rotation between the gravity directions of the two six-face passes",
                                   "calibration", lower=0.0),
-    "link.sample_loss": Measurement("1", "samples missing from the stream / samples expected", "always",
+    "link.sample_loss": MeasurementSpec("1", "samples missing from the stream / samples expected", "always",
                                     lower=0.0, upper=1.0),
-    "link.frame_error_rate": Measurement(
+    "link.frame_error_rate": MeasurementSpec(
         "1", "bad frames / frames received over the run (0.001 = 0.1 %)", "always", lower=0.0, upper=1.0
     ),
-    "temperature": Measurement("degC", "the unit's temperature sensor, mean over the run", "always",
+    "temperature": MeasurementSpec("degC", "the unit's temperature sensor, mean over the run", "always",
                                lower=-273.15),
-    "readback.match": Measurement(
+    "readback.match": MeasurementSpec(
         "1", "1 when the stored calibration reads back as written, else 0", "read_back", lower=0.0, upper=1.0
     ),
 }
@@ -73,7 +75,7 @@ REQUIRED_MEASUREMENTS: Mapping[str, Measurement] = {
 ALSO_REPORTED: Mapping[str, str] = {"verify.*.turn_err": "verify.*.err"}
 
 
-def catalog_entry(name: str) -> Measurement | None:
+def catalog_entry(name: str) -> MeasurementSpec | None:
     """The catalog's entry for a concrete name (verify.level.norm_err), or for a calibration parameter of
     that name; None for a name the catalog does not know (accel.G.0.1)."""
     if name in REQUIRED_MEASUREMENTS:

@@ -9,13 +9,13 @@ import fnmatch
 from collections.abc import Iterable, Mapping
 
 from station.engine.plan import Calibrate, Limit, Plan, ReadBack, Step, VerifyPose, VerifyTurn
-from station.recipes.catalog import REQUIRED_MEASUREMENTS, Measurement, When
+from station.recipes.catalog import REQUIRED_MEASUREMENTS, MeasurementSpec, When
 
-__all__ = ["REQUIRED_MEASUREMENTS", "Measurement", "When", "expected_measurements", "plan_measurements",
+__all__ = ["REQUIRED_MEASUREMENTS", "MeasurementSpec", "When", "expected_measurements", "plan_measurements",
            "resolve_limits"]
 
 
-def expected_measurements(steps: Iterable[Step], calibrates: bool) -> dict[str, Measurement]:
+def expected_measurements(steps: Iterable[Step], calibrates: bool) -> dict[str, MeasurementSpec]:
     """Concrete names (verify patterns filled in with the steps' names) the engine will report for a plan."""
     steps = list(steps)
     names = {
@@ -27,7 +27,7 @@ def expected_measurements(steps: Iterable[Step], calibrates: bool) -> dict[str, 
         "calibration": calibrates,
         "read_back": any(isinstance(s, ReadBack) for s in steps),
     }
-    out: dict[str, Measurement] = {}
+    out: dict[str, MeasurementSpec] = {}
     for name, m in REQUIRED_MEASUREMENTS.items():
         if produced.get(m.when, False):
             out[name] = m
@@ -38,7 +38,7 @@ def expected_measurements(steps: Iterable[Step], calibrates: bool) -> dict[str, 
 
 
 def resolve_limits(
-    given: Mapping[str, Limit], expected: Mapping[str, Measurement]
+    given: Mapping[str, Limit], expected: Mapping[str, MeasurementSpec]
 ) -> tuple[dict[str, Limit], list[tuple[str, str]], list[str]]:
     """Expand `*` keys over the expected names (an exact key wins over a pattern).
 
@@ -73,6 +73,6 @@ def resolve_limits(
     return out, errors, warnings
 
 
-def plan_measurements(plan: Plan) -> dict[str, Measurement]:
+def plan_measurements(plan: Plan) -> dict[str, MeasurementSpec]:
     """What the engine should report for this plan (names and units)."""
     return expected_measurements(plan.steps, any(isinstance(s, Calibrate) for s in plan.steps))
