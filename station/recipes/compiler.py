@@ -3,6 +3,7 @@ resolve a limit for every measurement the plan will produce (measurements)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from station.engine.plan import Limit, Plan
@@ -14,6 +15,7 @@ from .measurements import expected_measurements, resolve_limits
 from .motion import NoRoute
 from .optimise import optimise_steps
 from .predict import optimiser_cost
+from .schema import AnyStep, RecipeFile
 from .sequence import MANUAL_ORDER, Sequencer
 
 __all__ = ["CAPTURE_SECONDS", "MANUAL_ORDER", "compile_recipe"]
@@ -64,7 +66,7 @@ def compile_recipe(path: str | Path, gimbal: GimbalLimits = DEFAULT_GIMBAL_LIMIT
     return plan, c.warnings + warnings
 
 
-def _sequence(file: str, rf, steps) -> Sequencer:
+def _sequence(file: str, rf: RecipeFile, steps: Sequence[AnyStep]) -> Sequencer:
     c = Sequencer(file, rf)
     for i, step in enumerate(steps):
         c.step(i, step)

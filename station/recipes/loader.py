@@ -10,12 +10,15 @@ from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
+from pydantic_core import ErrorDetails
 
 from .errors import RecipeError, dotted
 from .schema import STEP_MODELS, LimitModel, RecipeFile, Strict
 
+# the file's tables that are one model each ([recipe], [motion]...; not limits or steps, a dict and a list)
 _SECTIONS: dict[str, type[Strict]] = {
-    name: info.annotation for name, info in RecipeFile.model_fields.items() if name not in ("limits", "steps")
+    name: a for name, info in RecipeFile.model_fields.items()
+    if isinstance(a := info.annotation, type) and issubclass(a, Strict)
 }
 
 
@@ -54,14 +57,13 @@ def _toml_error(file: str, msg: str) -> RecipeError:
     return RecipeError(file, where, f"invalid TOML: {problem}")
 
 
-def _describe(err: dict[str, Any]) -> tuple[str, str]:
+def _describe(err: ErrorDetails) -> tuple[str, str]:
     """(dotted field, problem) for one pydantic error, worded for a recipe author."""
     loc = list(err["loc"])
     # a discriminated union puts the step's kind into the path: steps[4].move.outer -> steps[4].outer
+    kind: str | None = None
     if len(loc) >= 3 and loc[0] == "steps" and isinstance(loc[1], int) and loc[2] in STEP_MODELS:
-        kind = loc.pop(2)
-    else:
-        kind = None
+        kind = str(loc.pop(2))  # a key of STEP_MODELS, so a str already
     field, kind_err = dotted(loc), err["type"]
     inp, ctx = err.get("input"), err.get("ctx") or {}
     if kind_err == "missing":

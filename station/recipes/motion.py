@@ -163,12 +163,12 @@ def solve(segments: Sequence[Sequence[Item] | Group], cost: RouteCost, start: Po
     may reach (default: the cost's gimbal's)."""
     if travel is None:
         travel = cost.gimbal.travel
-    segments = [s if isinstance(s, Group) else Group(tuple(s)) for s in segments]
-    axes = sorted({it.axis for seg in segments for it in seg.items if isinstance(it, Spin) and it.free})
+    groups = [s if isinstance(s, Group) else Group(tuple(s)) for s in segments]
+    axes = sorted({it.axis for g in groups for it in g.items if isinstance(it, Spin) and it.free})
     best: _Solved | None = None
     starts = itertools.product((1.0, -1.0), repeat=len(axes)) if alternate else [()]
     for first in starts:
-        solved = _Solver(segments, cost, start, travel, dict(zip(axes, first, strict=True)) if alternate else None)
+        solved = _Solver(groups, cost, start, travel, dict(zip(axes, first, strict=True)) if alternate else None)
         r = solved.run()
         if r is not None and (best is None or r.seconds < best.seconds - 1e-9):
             best = r
@@ -184,8 +184,8 @@ class _Solved:
 
 
 class _Solver:
-    def __init__(self, segments, cost: RouteCost, start: Pose, travel: float, first: dict[str, float] | None):
-        groups = [s if isinstance(s, Group) else Group(tuple(s)) for s in segments]
+    def __init__(self, groups: list[Group], cost: RouteCost, start: Pose, travel: float,
+                 first: dict[str, float] | None):
         self.segments = [list(g.items) for g in groups]
         self.move_first = [g.move_first for g in groups]
         self.cost, self.travel, self.first = cost, travel, first
@@ -288,9 +288,9 @@ class _Solver:
                     it = seg[j]
                     before = 0
                     if isinstance(it, Spin) and it.free:
+                        done = (seg[k] for k in range(n) if mask >> k & 1)
                         before = turns_done.get(it.axis, 0) + sum(
-                            1 for k in range(n) if mask >> k & 1 and isinstance(seg[k], Spin) and seg[k].free
-                            and seg[k].axis == it.axis)
+                            1 for o in done if isinstance(o, Spin) and o.free and o.axis == it.axis)
                     new, prev, deg = self._step(dp[mask], it, before, move_first and mask == 0)
                     nm = mask | 1 << j
                     if nm not in dp:
@@ -311,21 +311,23 @@ class _Solver:
             return None
         u = int(np.argmin(x))
         total = float(x[u])
-        order, poses, degrees = [], [], []
+        order: list[tuple[int, ...]] = []
+        poses: list[tuple[Pose, ...]] = []
+        degrees: list[tuple[float | None, ...]] = []
         for seg, back in zip(reversed(self.segments), reversed(tables), strict=True):
             mask, seq = (1 << len(seg)) - 1, []
-            ends: list[Pose | None] = [None] * len(seg)
-            degs: list[float | None] = [None] * len(seg)
+            ends: dict[int, Pose] = {}  # every item of the segment is done once, so each gets one
+            turned: list[float | None] = [None] * len(seg)
             while mask:
                 items, prevs, dg, _ = back[mask]
                 j = int(items[u])
                 seq.append(j)
                 ends[j] = self.poses[u]
                 if isinstance(seg[j], Spin):
-                    degs[j] = float(dg[u])
+                    turned[j] = float(dg[u])
                 u, mask = int(prevs[u]), mask & ~(1 << j)
             order.append(tuple(reversed(seq)))
-            poses.append(tuple(ends))  # type: ignore[arg-type]
-            degrees.append(tuple(degs))
+            poses.append(tuple(ends[j] for j in range(len(seg))))
+            degrees.append(tuple(turned))
         route = Route(total, tuple(reversed(order)), tuple(reversed(poses)), tuple(reversed(degrees)))
         return _Solved(total, route)

@@ -36,10 +36,12 @@ tilt.stability still exercise."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from station.engine.plan import MODEL_SETTLE_FALLBACK_S, Calibrate, Move, Plan, Settle, Turn, VerifyPose, VerifyTurn
 
 from . import schema as s
-from .motion import Goto, Group, Item, Leg, Spin, Visit, equivalent_poses, solve
+from .motion import Goto, Group, Item, Leg, Pose, Spin, Visit, equivalent_poses, solve
 from .motion import RouteCost as RouteCost
 from .poses import FACE_POSES
 
@@ -57,7 +59,7 @@ def _group(st: s.StepBase, nxt: s.StepBase | None) -> str | None:
     return None
 
 
-def segments_of(steps: list[s.StepBase]) -> list[tuple[str | None, list[list[int]]]]:
+def segments_of(steps: Sequence[s.StepBase]) -> list[tuple[str | None, list[list[int]]]]:
     """Runs of step indices: (group, units) where a unit is the steps that move together (a turn and its
     verify_turn are one unit); a barrier is its own run of one unit."""
     runs: list[tuple[str | None, list[list[int]]]] = []
@@ -83,18 +85,17 @@ def _item(st: s.StepBase, m: s.MotionSection, verified: bool, travel: float) -> 
         leg = Leg(st.velocity or m.turn_velocity, st.accel or m.turn_accel or m.accel, settle(st.settle))
         # a verified roll is compared with its commanded angle, so it must be about +x (inner at 0 mod 360)
         return Spin(st.axis, st.degrees, leg, free=abs(st.degrees) == 360.0, inner_step=360.0 if verified else 180.0)
-    pose = None
-    if isinstance(st, s.CalibrateStep):
-        pose = tuple(st.pose) if st.pose else FACE_POSES[st.face] if st.face else None
-    elif isinstance(st, s.VerifyPoseStep):
-        pose = tuple(st.pose)
-    if pose is None:
-        return None
+    if isinstance(st, s.CalibrateStep | s.VerifyPoseStep) and st.pose:
+        pose: Pose = (st.pose[0], st.pose[1])
+    elif isinstance(st, s.CalibrateStep) and st.face:
+        pose = FACE_POSES[st.face]
+    else:
+        return None  # no motion of its own (a calibrate in place, a save...)
     leg = Leg(st.velocity or m.velocity, st.accel or m.accel, settle(st.settle))
     return Visit(equivalent_poses(pose, travel, m.mirror_poses), leg)
 
 
-def optimise_steps(rf: s.RecipeFile, cost: RouteCost) -> list[s.StepBase]:
+def optimise_steps(rf: s.RecipeFile, cost: RouteCost) -> list[s.AnyStep]:
     """The recipe's steps reordered within their free groups, each capture at its chosen equivalent pose and
     each full turn in its chosen direction. Raises motion.NoRoute if no route stays within the travel of the
     cost's gimbal."""
@@ -125,7 +126,7 @@ def optimise_steps(rf: s.RecipeFile, cost: RouteCost) -> list[s.StepBase]:
             calibrated = True
         owners.append(own)
     route = solve(segments, cost, travel=travel)
-    out: list[s.StepBase] = []
+    out: list[s.AnyStep] = []
     for (_g, units), group, own, order, ends, degs in zip(runs, segments, owners, route.order, route.poses,
                                                           route.degrees, strict=True):
         items = group.items
@@ -160,7 +161,8 @@ def plan_segments(plan: Plan, mirror: bool, travel: float) -> list[list[Item]]:
     leg = Leg(0.0, 0.0)  # the bound runs every motion at the axes' maxima: legs do not matter
     for k, st in enumerate(steps):
         nxt = steps[k + 1] if k + 1 < len(steps) else None
-        group, item = None, None
+        group: str | None = None
+        item: Item | None = None
         if isinstance(st, Move):
             pos = (st.outer, st.inner)
             if isinstance(nxt, VerifyPose) or (isinstance(nxt, Calibrate) and nxt.face):
@@ -180,8 +182,8 @@ def plan_segments(plan: Plan, mirror: bool, travel: float) -> list[list[Item]]:
             item = Visit(equivalent_poses(pos, travel, mirror), leg)
         elif isinstance(st, VerifyTurn):
             continue  # part of its turn
-        if group is not None and group == last:
-            segments[-1].append(item)  # type: ignore[arg-type]
+        if group is not None and group == last and item is not None:  # an item is all a group is made of
+            segments[-1].append(item)
         elif item is not None or group is None:
             segments.append([item] if item is not None else [])
         last = group

@@ -196,20 +196,12 @@ class CheckpointStep(StepBase):
     kind: Literal["checkpoint"]
 
 
-StepModel = Annotated[
-    MoveStep
-    | TurnStep
-    | SettleStep
-    | CalibrateStep
-    | VerifyPoseStep
-    | VerifyTurnStep
-    | SaveStep
-    | ReadBackStep
-    | CheckpointStep,
-    Field(discriminator="kind"),
-]
+# One of a recipe's steps (each has its `kind`); StepModel is how pydantic tells them apart
+AnyStep = (MoveStep | TurnStep | SettleStep | CalibrateStep | VerifyPoseStep | VerifyTurnStep | SaveStep | ReadBackStep
+           | CheckpointStep)
+StepModel = Annotated[AnyStep, Field(discriminator="kind")]
 STEP_MODELS: dict[str, type[Strict]] = {
-    m.model_fields["kind"].annotation.__args__[0]: m
+    get_args(m.model_fields["kind"].annotation)[0]: m
     for m in (
         MoveStep,
         TurnStep,

@@ -59,7 +59,7 @@ class Sequencer:
 
     # --- steps -----------------------------------------------------------------------------------------
 
-    def step(self, i: int, st: s.StepBase) -> None:
+    def step(self, i: int, st: s.AnyStep) -> None:
         if self.save_at is not None and isinstance(st, s.CalibrateStep | s.VerifyPoseStep | s.VerifyTurnStep):
             raise self.fail(
                 i,
@@ -252,7 +252,8 @@ class Sequencer:
     def settle_after(self, override: float | None, accel: float, moved: tuple[bool, bool]) -> None:
         """The settle after a motion: the step's own or [motion]'s seconds, or with `settle = "model"` the
         fixture model's for this motion's deceleration (the drive's: the commanded one within its maximum)."""
-        if override is None and self.m.settle == "model":
+        seconds = self.m.settle if override is None else override
+        if isinstance(seconds, str):  # "model" (only [motion] may say so: a step's own settle is seconds)
             # the engine commands decel = accel; each drive brakes at that within its maximum
             g = DEFAULT_GIMBAL_LIMITS
             decel = (min(accel, g.outer.max_decel) if moved[0] else 0.0,
@@ -260,7 +261,6 @@ class Sequencer:
             self.emit(Settle(MODEL_SETTLE_FALLBACK_S, f"settle (fixture model; {MODEL_SETTLE_FALLBACK_S:g} s "
                              "without one)", decel=decel))
             return
-        seconds = self.m.settle if override is None else override
         if seconds > 0:
             self.emit(Settle(seconds, f"settle {seconds:g} s"))
 
