@@ -3,16 +3,19 @@ resolve a limit for every measurement the plan will produce (measurements)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from station.engine.plan import Limit, Plan
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS, GimbalLimits
 
 from .errors import RecipeError
 from .loader import load_recipe
 from .measurements import expected_measurements, resolve_limits
-from .motion import MotionProfile, NoRoute
+from .motion import NoRoute
 from .optimise import optimise_steps
 from .predict import optimiser_cost
+from .schema import AnyStep, RecipeFile
 from .sequence import MANUAL_ORDER, Sequencer
 
 __all__ = ["CAPTURE_SECONDS", "MANUAL_ORDER", "compile_recipe"]
@@ -20,14 +23,14 @@ __all__ = ["CAPTURE_SECONDS", "MANUAL_ORDER", "compile_recipe"]
 CAPTURE_SECONDS = 2.0  # the unit's own capture: 1000 samples in 2 s
 
 
-def compile_recipe(path: str | Path, motion_profile: MotionProfile | None = None) -> tuple[Plan, list[str]]:
+def compile_recipe(path: str | Path, gimbal: GimbalLimits = DEFAULT_GIMBAL_LIMITS) -> tuple[Plan, list[str]]:
     """The plan of the recipe at `path` and warnings (things that run but are probably not meant).
-    With `[motion] optimise` (the default) the plan is the motion optimiser's, for `motion_profile`'s gimbal."""
+    With `[motion] optimise` (the default) the plan is the motion optimiser's, for a `gimbal` with these limits."""
     rf, sha = load_recipe(path)
     c = _sequence(str(path), rf, rf.steps)  # the recipe as written: its errors name its own steps
     if rf.motion.optimise:
         try:
-            steps = optimise_steps(rf, optimiser_cost(motion_profile))
+            steps = optimise_steps(rf, optimiser_cost(gimbal))
         except NoRoute as e:
             c.warnings.append(f"motion: not optimised ({e}); the steps run as written")
         else:
@@ -63,7 +66,7 @@ def compile_recipe(path: str | Path, motion_profile: MotionProfile | None = None
     return plan, c.warnings + warnings
 
 
-def _sequence(file: str, rf, steps) -> Sequencer:
+def _sequence(file: str, rf: RecipeFile, steps: Sequence[AnyStep]) -> Sequencer:
     c = Sequencer(file, rf)
     for i, step in enumerate(steps):
         c.step(i, step)

@@ -3,11 +3,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainValidator, model_validator
 
-from .poses import FACES, TRAVEL_LIMIT_DEG
+from station.motion_limits import DEFAULT_GIMBAL_LIMITS
+from station.protocol.messages import FACES
 
 # The gyro reads ±300 °/s full scale. A turn at ≤ 250 °/s leaves room for a bias of up to 15 °/s, a scale
 # error of 5 % and cross-axis coupling before the reading clips, which would corrupt the turn's integral.
@@ -16,13 +17,15 @@ MAX_TURN_VELOCITY_DPS = 250.0
 STREAM_BASE_HZ = 500  # the unit samples at 500 Hz and can only stream an integer decimation of it
 PHASES = ("gyro-bias", "gyro-scale-start", "turn-x", "turn-y", "face-pass1", "face-pass2")
 
+# A Literal must be spelled out for the type checker and pydantic; it is the unit's list of faces
 Face = Literal["+z", "-z", "+y", "-y", "+x", "-x"]
-assert set(FACES) == set(Face.__args__)  # the schema's faces are the pose table's faces
+assert get_args(Face) == FACES
 
 
 def _within_wrap(v: float) -> float:
-    if abs(v) > TRAVEL_LIMIT_DEG:
-        raise ValueError(f"must be within ±{TRAVEL_LIMIT_DEG:g}° (cable wrap), got {v:g}")
+    travel = DEFAULT_GIMBAL_LIMITS.travel  # a recipe is written for the NT gimbal
+    if abs(v) > travel:
+        raise ValueError(f"must be within ±{travel:g}° (cable wrap), got {v:g}")
     return v
 
 
@@ -193,20 +196,12 @@ class CheckpointStep(StepBase):
     kind: Literal["checkpoint"]
 
 
-StepModel = Annotated[
-    MoveStep
-    | TurnStep
-    | SettleStep
-    | CalibrateStep
-    | VerifyPoseStep
-    | VerifyTurnStep
-    | SaveStep
-    | ReadBackStep
-    | CheckpointStep,
-    Field(discriminator="kind"),
-]
+# One of a recipe's steps (each has its `kind`); StepModel is how pydantic tells them apart
+AnyStep = (MoveStep | TurnStep | SettleStep | CalibrateStep | VerifyPoseStep | VerifyTurnStep | SaveStep | ReadBackStep
+           | CheckpointStep)
+StepModel = Annotated[AnyStep, Field(discriminator="kind")]
 STEP_MODELS: dict[str, type[Strict]] = {
-    m.model_fields["kind"].annotation.__args__[0]: m
+    get_args(m.model_fields["kind"].annotation)[0]: m
     for m in (
         MoveStep,
         TurnStep,
