@@ -89,8 +89,9 @@ def append_audit(
     lock_chain(conn)
     seq, prev = chain_tail(conn)
     seq += 1
+    event_id = uuid.uuid4()
     event = {
-        "event_id": uuid.uuid4(),
+        "event_id": event_id,
         "at": at,
         "actor": actor,
         "action": action,
@@ -101,7 +102,7 @@ def append_audit(
     }
     h = chain.row_hash("audit_events", seq, prev, chain.audit_content(event))
     conn.execute(audit_events.insert().values(**event, seq=seq, prev_hash=prev, row_hash=h))
-    return event["event_id"], seq, h
+    return event_id, seq, h
 
 
 def append_row(conn: Connection, table: sa.Table, row: dict, content_of) -> tuple[int, str]:

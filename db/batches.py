@@ -63,7 +63,10 @@ class BatchQueue:
             conn.execute(batch_items.insert(), [
                 {"batch_id": batch_id, "position": i, "serial": s, "state": "queued", "acked": False, "tries": 0}
                 for i, s in enumerate(serials)])
-        return self.get(batch_id)
+        out = self.get(batch_id)
+        if out is None:  # batches are never deleted: the one just committed is there
+            raise BatchError(f"batch {batch_id} vanished after it was stored")
+        return out
 
     def claim(self, station: str, bay: str, n: int, command_id: str) -> list[str]:
         """The next `n` queued serials, assigned to `station`/`bay` under `command_id`."""
@@ -181,7 +184,7 @@ class BatchQueue:
         with self.store.engine.connect() as conn:
             ids = conn.execute(sa.select(batches.c.batch_id).order_by(batches.c.created_at.desc())
                                .limit(limit)).scalars().all()
-        return [self.get(i, items=False) for i in ids]
+        return [b for i in ids if (b := self.get(i, items=False)) is not None]
 
     def queued_count(self) -> int:
         with self.store.engine.connect() as conn:

@@ -104,5 +104,5 @@ def orphans(conn: Connection) -> dict[str, int]:
             f"SELECT count(*) FROM {child} c "
             f"WHERE NOT EXISTS (SELECT 1 FROM {parent} p WHERE p.{pcol} = c.{col})"
         )
-        out[child] = conn.execute(sa.text(q)).scalar()
+        out[child] = conn.execute(sa.text(q)).scalar_one()  # count(*) always yields one row
     return out

@@ -13,7 +13,7 @@ import hashlib
 import json
 from collections.abc import Iterable, Mapping
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Protocol
 from uuid import UUID
 
 GENESIS = "0" * 64
@@ -55,6 +55,15 @@ FIXTURE_CHECK_FIELDS = (
 )
 FLOAT_FIELDS = frozenset({"value", "low", "high", "sigma"})
 INT_FIELDS = frozenset({"attempt", "slot", "mcap_size", "fixture_model_version", "version", "model_version"})
+
+
+class Fields(Protocol):
+    """A row read by field name: a dict, or a SQLAlchemy RowMapping (whose keys may also be columns, so it is
+    no Mapping[str, Any])."""
+
+    def __getitem__(self, key: str, /) -> Any: ...
+
+    def get(self, key: str, /) -> Any: ...
 
 
 def ts(value: datetime) -> str:
@@ -119,9 +128,7 @@ _FIXTURE_MODEL_CONV = tuple((f, _conv(f)) for f in FIXTURE_MODEL_FIELDS)
 _FIXTURE_CHECK_CONV = tuple((f, _conv(f)) for f in FIXTURE_CHECK_FIELDS)
 
 
-def run_content(
-    run: Mapping[str, Any], measurements: Iterable[Mapping[str, Any]], parameters: Iterable[Mapping[str, Any]]
-) -> dict[str, Any]:
+def run_content(run: Fields, measurements: Iterable[Fields], parameters: Iterable[Fields]) -> dict[str, Any]:
     content = {f: conv(run.get(f)) for f, conv in _RUN_CONV}
     for f in RUN_OPTIONAL_FIELDS:
         if run.get(f) is not None:
@@ -150,15 +157,15 @@ def run_content(
     return content
 
 
-def audit_content(event: Mapping[str, Any]) -> dict[str, Any]:
+def audit_content(event: Fields) -> dict[str, Any]:
     return {f: conv(event.get(f)) for f, conv in _AUDIT_CONV}
 
 
-def fixture_model_content(row: Mapping[str, Any]) -> dict[str, Any]:
+def fixture_model_content(row: Fields) -> dict[str, Any]:
     return {f: conv(row.get(f)) for f, conv in _FIXTURE_MODEL_CONV}
 
 
-def fixture_check_content(row: Mapping[str, Any]) -> dict[str, Any]:
+def fixture_check_content(row: Fields) -> dict[str, Any]:
     return {f: conv(row.get(f)) for f, conv in _FIXTURE_CHECK_CONV}
 
 

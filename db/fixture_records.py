@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import re
 import uuid
+from collections.abc import Callable
+from datetime import datetime
 from typing import Any
 
 import sqlalchemy as sa
@@ -52,6 +54,10 @@ def check_row(r: Any) -> dict:
 
 class FixtureRecordsMixin:
     """Needs `self.engine`, `self.write_engine` and `self.clock` (RecordStore)."""
+
+    engine: sa.Engine
+    write_engine: sa.Engine
+    clock: Callable[[], datetime]
 
     def add_fixture_model(self, fixture_id: str, model: dict, made_by: str, recording_path: str | None = None,
                           recording_sha256: str | None = None) -> int:

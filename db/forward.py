@@ -194,6 +194,8 @@ class ForwardingStore:
                 break
             with self.local.engine.connect() as conn:
                 record = load_record(conn, run_id)
+            if record is None:  # local runs are never deleted: this is a damaged local database
+                raise LookupError(f"local run {run_id} (seq {seq}) is gone: it cannot be forwarded")
             self._central_store().write_run(record.model_copy(update={"attempt": None}))
             with self.local.write_engine.begin() as conn:
                 conn.execute(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from types import SimpleNamespace
@@ -31,8 +32,9 @@ class RunFilter:
     recipe: str | None = None
     outcome: str | None = None  # the run's recorded outcome
 
-    def clauses(self, t: sa.Table = runs) -> list:
-        c = []
+    def clauses(self, t: sa.FromClause = runs) -> list[sa.ColumnElement[bool]]:
+        """Conditions on `t`: `runs` or an alias of it."""
+        c: list[sa.ColumnElement[bool]] = []
         for col, val in (
             ("serial", self.serial),
             ("station", self.station),
@@ -68,7 +70,7 @@ def window_join(conn: Connection, table: sa.Table, cols: tuple[str, ...], *where
     return runs.join(table, sa.and_(table.c.run_id == runs.c.run_id, *where)), table.c
 
 
-def window_rows(conn: Connection, q) -> list:
+def window_rows(conn: Connection, q: sa.Select) -> Sequence[sa.Row]:
     """All rows of a query over a window's values. On PostgreSQL with JIT off for it: these queries are costed
     above jit_above_cost (a probe per run), and compiling them took 20–60 ms of a 100–300 ms query for
     nothing (they evaluate a few simple expressions per row). The setting is restored afterwards (an error
@@ -81,7 +83,7 @@ def window_rows(conn: Connection, q) -> list:
     return rows
 
 
-def find_runs(conn: Connection, f: RunFilter, limit: int | None = None) -> list:
+def find_runs(conn: Connection, f: RunFilter, limit: int | None = None) -> Sequence[sa.RowMapping]:
     q = sa.select(runs).where(*f.clauses()).order_by(runs.c.started_at, runs.c.seq)
     return conn.execute(q.limit(limit) if limit else q).mappings().all()
 
@@ -120,11 +122,12 @@ GRAVITY_MATRIX_PARAMS = {"firmware": ("accel.G", "unit"), "case": ("accel.G_case
 
 
 def gravity_matrices(params: list[dict]) -> dict[str, list[list[float]] | None]:
-    by = {(p["name"], p["source"]): p["value"] for p in params}
+    by: dict[tuple[str, str], float | None] = {(p["name"], p["source"]): p["value"] for p in params}
     out: dict[str, list[list[float]] | None] = {}
     for key, (prefix, source) in GRAVITY_MATRIX_PARAMS.items():
         vals = [[by.get((f"{prefix}.{i}.{j}", source)) for j in range(3)] for i in range(3)]
-        out[key] = None if any(v is None for row in vals for v in row) else vals
+        matrix = [[v for v in row if v is not None] for row in vals]
+        out[key] = matrix if all(len(row) == 3 for row in matrix) else None  # an element missing: no matrix
     return out
 
 
@@ -180,6 +183,8 @@ def yields(conn: Connection, f: RunFilter) -> dict:
     First pass: attempt 1 passed. Final: the latest attempt's effective outcome is PASS (after overrides) and
     the unit was not scrapped."""
     first = runs.alias("first")
+    last: sa.FromClause
+    on: sa.ColumnElement[bool]
     if conn.dialect.name == "postgresql":
         # One backward probe of ix_runs_serial_attempt_outcome per unit. A max(attempt) subquery in the join
         # condition makes PostgreSQL hash-join every run ever made (1 M index entries) instead.
@@ -193,8 +198,9 @@ def yields(conn: Connection, f: RunFilter) -> dict:
         on = sa.true()
     else:  # SQLite has no LATERAL; it runs the correlated max() as an index probe per unit anyway
         last = runs.alias("last")
-        latest_attempt = sa.select(sa.func.max(runs.c.attempt)).where(runs.c.serial == first.c.serial)
-        latest_attempt = latest_attempt.correlate(first).scalar_subquery()
+        latest_attempt = (
+            sa.select(sa.func.max(runs.c.attempt)).where(runs.c.serial == first.c.serial).correlate(first)
+        ).scalar_subquery()
         on = sa.and_(last.c.serial == first.c.serial, last.c.attempt == latest_attempt)
     disposed = first.c.serial.in_(sa.select(dispositions.c.serial))
     passed = sa.case((first.c.outcome == "PASS", 1), else_=0)

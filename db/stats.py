@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection
@@ -56,7 +57,7 @@ def _moments(n: int, mean: float, ss: float, lo: float, hi: float) -> dict:
     return {"n": n, "mean": mean, "sigma": sigma, "min": lo, "max": hi}
 
 
-def _pg_groups(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str, ...]) -> list:
+def _pg_groups(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str, ...]) -> Sequence[sa.Row]:
     """PostgreSQL, one pass over the window's values: per group of `keys`, the rows (`rows`, for the limits,
     nulls included) and the values' count, sum, min, max and var_samp. PostgreSQL's var_samp(float8) is
     Youngs-Cramer's updating algorithm, as stable as two passes (no Σx² cancellation), so the values are read
@@ -83,7 +84,7 @@ def _pg_groups(conn: Connection, table: sa.Table, f: RunFilter, keys: tuple[str,
 _GROUPS_MEMO = "db.queries.measurement_groups"
 
 
-def _measurement_groups(conn: Connection, f: RunFilter) -> list:
+def _measurement_groups(conn: Connection, f: RunFilter) -> Sequence[sa.Row]:
     """PostgreSQL: `_pg_groups` of the measurements by (name, low, high), which give both their statistics and
     the limits, kept until the connection's transaction ends: the Cpk table asks parameter_stats (for the
     limits) then measurement_stats on one connection, and the second would read every measurement of the
@@ -98,7 +99,7 @@ def _measurement_groups(conn: Connection, f: RunFilter) -> list:
     return groups
 
 
-def _stats_from_groups(rows: list, nkeys: int) -> dict:
+def _stats_from_groups(rows: Sequence[sa.Row], nkeys: int) -> dict:
     """Combine the groups of `_pg_groups` that share their first `nkeys` keys (Chan et al.'s pairwise update:
     M2 = Σ M2ᵢ + Σ nᵢ (meanᵢ − mean)², exact in exact arithmetic and stable in floating point)."""
     by_key: dict[tuple, list] = {}
@@ -115,7 +116,7 @@ def _stats_from_groups(rows: list, nkeys: int) -> dict:
     return out
 
 
-def _limits(conn: Connection, f: RunFilter, groups: list | None = None) -> dict[str, tuple]:
+def _limits(conn: Connection, f: RunFilter, groups: Sequence[sa.Row] | None = None) -> dict[str, tuple]:
     """name -> (low, high, limits_vary); `groups` are `_pg_groups` rows by (name, low, high) when at hand."""
     if groups is None:
         src, c = window_join(conn, measurements, ("name", "low", "high"))
@@ -133,8 +134,8 @@ def _limits(conn: Connection, f: RunFilter, groups: list | None = None) -> dict[
     return {name: (*c.most_common(1)[0][0], len(c) > 1) for name, c in seen.items()}
 
 
-def cpk(mean: float, sigma: float | None, low: float | None, high: float | None) -> float | None:
-    if not sigma or (low is None and high is None):
+def cpk(mean: float | None, sigma: float | None, low: float | None, high: float | None) -> float | None:
+    if mean is None or not sigma or (low is None and high is None):
         return None
     sides = [(high - mean) if high is not None else math.inf, (mean - low) if low is not None else math.inf]
     return min(sides) / (3 * sigma)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import re
 import secrets
+from collections.abc import Callable
 from datetime import datetime
 from typing import Any
 
@@ -38,6 +39,10 @@ def _jsonable(d: dict) -> dict:
 class UsersMixin:
     """Mixed into RecordStore (needs engine, write_engine, clock)."""
 
+    engine: sa.Engine
+    write_engine: sa.Engine
+    clock: Callable[[], datetime]
+
     def create_user(self, username: str, role: str, password_hash: str, actor: str = "system",
                     station: str | None = None) -> dict:
         """`station` binds a station account (role "station", and only it) to the one station it may report as."""
@@ -61,13 +66,20 @@ class UsersMixin:
             after = {"username": username, "role": role, **({"station": station} if station else {}),
                      "password": password_digest(password_hash)}  # verify sees a swapped hash (db/crosscheck.py)
             append.append_audit(conn, now, actor, "user.create", "users", username, None, after)
-        return self.get_user(username)
+        return self._existing_user(username)
 
     def get_user(self, username: str) -> dict | None:
         """The user's public fields plus `password_hash` (for the web layer to verify against)."""
         with self.engine.connect() as conn:
             row = conn.execute(sa.select(users).where(users.c.username == username)).first()
         return None if row is None else {**_view(row), "password_hash": row.password_hash}
+
+    def _existing_user(self, username: str) -> dict:
+        """The user just created or changed (users are never deleted, so missing means a broken database)."""
+        user = self.get_user(username)
+        if user is None:
+            raise KeyError(f"no user {username!r}")
+        return user
 
     def list_users(self) -> list[dict]:
         with self.engine.connect() as conn:
@@ -82,7 +94,7 @@ class UsersMixin:
             conn.execute(users.update().where(users.c.username == username).values(**values))
             before = {k: v for k, v in _jsonable(_view(row)).items() if k in audit_after}
             append.append_audit(conn, now, actor, action, "users", username, before, audit_after)
-        return self.get_user(username)
+        return self._existing_user(username)
 
     def set_user_role(self, username: str, role: str, actor: str) -> dict:
         if role not in ROLES:

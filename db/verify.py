@@ -122,7 +122,8 @@ def _seq_bounds(conn: Connection) -> tuple[int, int]:
 
 def _walk(conn: Connection, res: VerifyResult, hashes: dict[int, str]) -> None:
     lo, hi = _seq_bounds(conn)
-    expected, prev, prev_row = 1, chain.GENESIS, None
+    expected, prev = 1, chain.GENESIS
+    prev_row: tuple[str, int, str] | None = None
     for start in range(min(lo, 1), hi + 1, BATCH):
         for seq, table, rid, stored_prev, stored_hash, content in _chain_rows(conn, start, start + BATCH):
             here = (table, seq, rid)
@@ -166,7 +167,7 @@ def _walk(conn: Connection, res: VerifyResult, hashes: dict[int, str]) -> None:
             res.fixture_models += table == "fixture_models"
             res.fixture_checks += table == "fixture_checks"
             expected, prev, prev_row = seq + 1, stored_hash, here
-    if res.rows:
+    if prev_row is not None:  # the last row walked, set with the first one (res.rows > 0)
         res.head = ChainHead(seq=expected - 1, row_hash=prev, table=prev_row[0], row_id=prev_row[2])
 
 

@@ -10,6 +10,7 @@ import uuid
 from collections import Counter
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
+from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection
@@ -47,7 +48,7 @@ class WebFilter(RunFilter):
 
     serial_prefix: str | None = None
 
-    def clauses(self, t: sa.Table = runs) -> list:
+    def clauses(self, t: sa.FromClause = runs) -> list[sa.ColumnElement[bool]]:
         c = super().clauses(t)
         if self.serial_prefix:
             c.append(_prefix_clause(t.c.serial, self.serial_prefix))
@@ -122,7 +123,7 @@ def _final_pass(conn: Connection, serials: list[str]) -> dict[str, bool]:
     out: dict[str, bool] = {}
     for i in range(0, len(serials), 500):
         chunk = serials[i:i + 500]
-        latest: dict[str, object] = {}
+        latest: dict[str, sa.Row] = {}
         for r in conn.execute(sa.select(runs.c.serial, runs.c.run_id, runs.c.attempt, runs.c.outcome)
                               .where(runs.c.serial.in_(chunk)).order_by(runs.c.attempt)):
             latest[r.serial] = r
@@ -183,6 +184,7 @@ def values_in_order(conn: Connection, f: RunFilter, table: str, name: str, sourc
         on.append(t.c.source == source)
     src, c = window_join(conn, t, ("value",), *on)
     where = f.clauses()
+    cols: tuple[sa.ColumnElement[Any], ...]
     if conn.dialect.name == "postgresql":
         # the text as chain.ts and str(UUID) give it, made by the database: building 20,000 points (a histogram's
         # default) in Python from datetimes and UUIDs took longer than the query
@@ -209,7 +211,7 @@ def limits_for(conn: Connection, f: RunFilter, name: str) -> dict:
     src, c = window_join(conn, measurements, ("low", "high", "unit"), measurements.c.name == name)
     q = (sa.select(c.low, c.high, c.unit, sa.func.count().label("n")).select_from(src)
          .where(*f.clauses()).group_by(c.low, c.high, c.unit))
-    seen = Counter()
+    seen: Counter[tuple[float | None, float | None, str | None]] = Counter()
     for r in window_rows(conn, q):
         seen[(r.low, r.high, r.unit)] += r.n
     if not seen:
