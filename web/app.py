@@ -45,7 +45,8 @@ def create_app(cfg: WebConfig, store, hub=None, passwords: Passwords | None = No
     from web import api_docs
 
     api_docs.mount(app, public=cfg.public_api_docs)
-    app.add_exception_handler(RequestValidationError, _validation_error)
+    # the decorator form: Starlette types add_exception_handler's handler as taking any Exception
+    app.exception_handler(RequestValidationError)(_validation_error)
     from web.headers import SecurityHeaders
     from web.limits import BodyLimit
 

@@ -237,17 +237,23 @@ def authenticate(request: Request) -> Principal | None:
     return Principal(s.username, s.role, "session")
 
 
-def require(permission: str):
-    """A route dependency: the caller must be logged in (or hold a token) and their role must grant
-    `permission`. Returns the Principal."""
+class _Required:
+    """The dependency `require` makes: a callable that carries its permission (the permission-matrix test
+    reads `permission`, which a plain function cannot declare)."""
 
-    def dependency(request: Request) -> Principal:
+    def __init__(self, permission: str) -> None:
+        self.permission = permission
+
+    def __call__(self, request: Request) -> Principal:
         p = authenticate(request)
         if p is None:
             raise HTTPException(401, "log in first", headers={"WWW-Authenticate": "Bearer"})
-        if not allowed(p.role, permission):
-            raise HTTPException(403, f"the {p.role} role may not {permission}")
+        if not allowed(p.role, self.permission):
+            raise HTTPException(403, f"the {p.role} role may not {self.permission}")
         return p
 
-    dependency.permission = permission  # read by the permission-matrix test
-    return Depends(dependency)
+
+def require(permission: str):
+    """A route dependency: the caller must be logged in (or hold a token) and their role must grant
+    `permission`. Returns the Principal."""
+    return Depends(_Required(permission))

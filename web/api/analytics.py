@@ -4,6 +4,7 @@ cached) and bounded: a time window (the last 7 days unless given, at most 366 da
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any, Literal
 
@@ -29,18 +30,26 @@ Source = Annotated[Literal["unit", "host"], Query(description="parameters only: 
 Name = Annotated[str, Query(min_length=1, max_length=200, description="e.g. gyro.bias.x")]
 
 
+@dataclass(frozen=True, kw_only=True)
+class Window(q.RunFilter):
+    """A RunFilter whose time window has both ends."""
+
+    since: datetime
+    until: datetime
+
+
 def window(since: datetime | None, until: datetime | None, station: str | None = None,
-           recipe: str | None = None) -> q.RunFilter:
+           recipe: str | None = None) -> Window:
     until = utc(until) or datetime.now(UTC)
     since = utc(since) or until - DEFAULT_WINDOW
     if since >= until:
         raise HTTPException(422, "`since` must be before `until`")
     if until - since > MAX_WINDOW:
         raise HTTPException(422, f"the window may be at most {MAX_WINDOW.days} days")
-    return q.RunFilter(since=since, until=until, station=station, recipe=recipe)
+    return Window(since=since, until=until, station=station, recipe=recipe)
 
 
-def _window_json(f: q.RunFilter) -> dict:
+def _window_json(f: Window) -> dict:
     return {"since": f.since.isoformat(), "until": f.until.isoformat(), "station": f.station, "recipe": f.recipe}
 
 
@@ -98,8 +107,9 @@ def control_chart(request: Request, name: Name, p: Analyst,
     pts, truncated, limits, source = _values(request, f, table, name, source, limit)
     mean, sigma = wq.mean_sigma([pt["value"] for pt in pts])
     bounds = physical_bounds(name)
-    ucl = lcl = None
-    if sigma is not None:
+    ucl: float | None = None
+    lcl: float | None = None
+    if mean is not None and sigma is not None:  # (a sigma comes with its mean)
         # mean ± 3σ, but never beyond what the quantity can be: no LCL below 0 for a noise density
         ucl, lcl = mean + 3 * sigma, mean - 3 * sigma
         if bounds["lower"] is not None:
@@ -108,7 +118,7 @@ def control_chart(request: Request, name: Name, p: Analyst,
             ucl = min(ucl, bounds["upper"])
     for pt in pts:
         v = pt["value"]
-        pt["out_of_control"] = sigma is not None and not (lcl <= v <= ucl)
+        pt["out_of_control"] = lcl is not None and ucl is not None and not (lcl <= v <= ucl)
         pt["out_of_limits"] = (limits["low"] is not None and v < limits["low"]) or \
                               (limits["high"] is not None and v > limits["high"])
     return {"window": _window_json(f), "table": table, "name": name, "source": source, "points": pts,

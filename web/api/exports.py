@@ -23,7 +23,8 @@ class _QueueWriter:
     so the export streams in constant memory; `stop` (the client went away) ends the export."""
 
     def __init__(self, q: queue.Queue, stop: threading.Event) -> None:
-        self.q, self.stop, self.buf, self.size = q, stop, [], 0
+        self.q, self.stop, self.size = q, stop, 0
+        self.buf: list[str] = []
 
     def write(self, s: str) -> int:
         self.buf.append(s)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from typing import Literal
+from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
@@ -167,7 +167,7 @@ def give_command(station: str, bay: str, body: CommandRequest, request: Request,
     if body.type == "reset":
         # clearing an e-stop or a gimbal alarm is a person's deliberate act: who, when, why, in the chain
         # (the station records its own event with the drive's registers before and after the clear)
-        bay_view = next((b for s in st.hub.snapshot()["stations"] if s["station"] == station
+        bay_view: dict[str, Any] = next((b for s in st.hub.snapshot()["stations"] if s["station"] == station
                          for b in s["bays"] if b["bay"] == bay), {})
         st.store.record_event(who.username, "bay.reset", "bays", f"{station}/{bay}",
                               before={"alarms": [{k: a.get(k) for k in ("code", "message")}

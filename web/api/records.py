@@ -40,7 +40,7 @@ Since = Annotated[datetime | None, Query(description="started at or after (ISO 8
 Until = Annotated[datetime | None, Query(description="started before (ISO 8601; no zone means UTC)")]
 _PLOTS = RecordingCache(unit_plots)
 _CUTS = RecordingCache(unit_cut, size=4)  # a unit's cut is about an eighth of its plate's file
-_404 = {404: {"description": "not found (the detail says what)"}}
+_404: dict[int | str, dict[str, Any]] = {404: {"description": "not found (the detail says what)"}}
 
 
 def utc(t: datetime | None) -> datetime | None:

@@ -8,7 +8,7 @@ working too (the store checks). The store audits every change in the hash chain,
 from __future__ import annotations
 
 from datetime import datetime, timedelta
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query, Request, Response
 from pydantic import BaseModel, Field, model_validator
@@ -93,8 +93,9 @@ class TokenCreated(TokenOut):
     token: str = Field(description="shown this once; only its SHA-256 is stored")
 
 
-_NOT_FOUND = {404: {"model": Problem, "description": "no such user"}}
-_CONFLICT = {409: {"model": Problem, "description": "the change would leave no admin, or is not allowed"}}
+Responses = dict[int | str, dict[str, Any]]  # a route's `responses`, as FastAPI types them
+_NOT_FOUND: Responses = {404: {"model": Problem, "description": "no such user"}}
+_CONFLICT: Responses = {409: {"model": Problem, "description": "the change would leave no admin, or is not allowed"}}
 
 
 def _user_out(u: dict) -> UserOut:
