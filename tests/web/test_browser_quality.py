@@ -7,6 +7,7 @@ Screenshots of the quality and run pages at 1920×1080 go to docs/screenshots/ w
 from __future__ import annotations
 
 import math
+import re
 import sqlite3
 import statistics
 from datetime import timedelta
@@ -155,7 +156,10 @@ def test_run_page_leads_with_what_failed_in_words(browser, week_dashboard, week_
     items = page.locator(".failing-list li")
     assert items.count() == len(failing)
     assert items.first.get_attribute("data-name") == "noise.accel"  # the verdict's own first
-    assert "Accelerometer too noisy: 3" in items.first.inner_text()
+    # the value in words is the record's (the simulated noise lands either side of 3000 µg/√Hz)
+    noise = next(m for m in rec.measurements if m.name == "noise.accel")
+    said = re.search(r"Accelerometer too noisy: ([\d.]+)", items.first.inner_text())
+    assert said and float(said.group(1)) == pytest.approx(noise.value, rel=0.01), (said, noise.value)
     # all of them above the fold at 1920×1080, and the measurements table starts with them too
     bottoms = page.eval_on_selector_all(".failing-list li, table.measurements tbody tr.failing",
                                         "els => els.map(e => e.getBoundingClientRect().bottom)")
