@@ -6,11 +6,19 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from station.calib.fixture_fit import RefCapture
+
+if TYPE_CHECKING:  # the drivers and the simulator are imported when a session opens
+    from fixtures.bay import BaySettings, SimBay
+    from station.clock import Clock
+    from station.devices.gimbal import GimbalDriver
+    from station.devices.unit import UnitDriver
 
 APPROACH_DEG = 3.0  # every pose from 3° below on both axes
 SETTLE_S = 0.5  # the recipe's settle: covers a realistic fixture's ring-down (tests/fixtures)
@@ -24,7 +32,7 @@ class FixtureRunError(Exception):
     """A characterisation or check that cannot go on: one line for the technician."""
 
 
-def _sim_settings(args, units: int | None = None):
+def _sim_settings(args, units: int | None = None) -> BaySettings:
     from fixtures.bay import BaySettings  # the simulator, only when asked for
 
     try:
@@ -40,19 +48,32 @@ def _sim_settings(args, units: int | None = None):
 class Ref:
     serial: str
     slot: int
-    driver: object
+    driver: UnitDriver
 
 
 class Session:
     """The gimbal and the reference units, over the ordinary drivers (or an in-process simulated bay)."""
 
-    def __init__(self, args, slots: list[int], settings=None) -> None:
+    def __init__(self, args, slots: list[int], settings: BaySettings | None = None) -> None:
         self.args, self.slots, self.speed = args, slots, args.speed
-        self.settings = settings  # --sim: the bay's fixtures.bay.BaySettings (default: from the arguments)
-        self.sim = None
-        self.clock = None  # station.clock: a simulated bay's own world clock, else the wall clock (scaled)
-        self.gimbal = None
+        self.settings = settings  # --sim: the bay's BaySettings (default: from the arguments)
+        self.sim: SimBay | None = None
+        self._clock: Clock | None = None  # a simulated bay's own world clock, else the wall clock (scaled)
+        self._gimbal: GimbalDriver | None = None
         self.refs: list[Ref] = []
+
+    @property
+    def clock(self) -> Clock:
+        """The session's time (station.clock); there is one once the session is open."""
+        if self._clock is None:
+            raise RuntimeError("the fixture session is not open")
+        return self._clock
+
+    @property
+    def gimbal(self) -> GimbalDriver:
+        if self._gimbal is None:
+            raise RuntimeError("the fixture session is not open")
+        return self._gimbal
 
     async def __aenter__(self) -> Session:
         from station.clock import WallClock
@@ -61,22 +82,22 @@ class Session:
         from station.devices.unit import UnitDriver, UnitError
 
         a = self.args
+        clock: Clock
         if a.sim is not None:
-            url, ports = await self._start_sim()
-            self.clock = self.sim.world  # in this process the world is the time master
+            url, ports, clock = await self._start_sim()  # in this process the world is the time master
         else:
-            url, ports = a.gimbal, list(a.unit)
-            self.clock = WallClock(self.speed)
+            url, ports, clock = a.gimbal, list(a.unit), WallClock(self.speed)
+        self._clock = clock
         try:
-            self.gimbal = GimbalDriver(url, time_scale=self.speed, clock=self.clock)
-            await self.gimbal.connect()
-            st = await self.gimbal.read()
+            self._gimbal = gimbal = GimbalDriver(url, time_scale=self.speed, clock=clock)
+            await gimbal.connect()
+            st = await gimbal.read()
             if st.latched:
                 raise FixtureRunError(f"the gimbal holds {st.latched}: a technician clears it first "
                                       "(station gimbal clear)")
-            await self.gimbal.enable()
+            await gimbal.enable()
             for port, slot in zip(ports, self.slots, strict=True):
-                drv = await UnitDriver(port, time_scale=self.speed, clock=self.clock).open()
+                drv = await UnitDriver(port, time_scale=self.speed, clock=clock).open()
                 self.refs.append(Ref((await drv.identify()).serial, slot, drv))
         except (GimbalError, UnitError, ValueError) as exc:
             await self.__aexit__()
@@ -86,26 +107,27 @@ class Session:
             raise
         return self
 
-    async def _start_sim(self) -> tuple[str, list[str]]:
+    async def _start_sim(self) -> tuple[str, list[str], Clock]:
+        """The simulated bay's gimbal URL, its units' ports and its world clock."""
         from fixtures.bay import SimBay  # the simulator, only when asked for
         from fixtures.reference import make_reference, seat
 
         settings = self.settings or _sim_settings(self.args, len(self.slots))
-        self.sim = await SimBay(settings).start()
-        for u, slot in zip(self.sim.units, self.slots, strict=True):
+        self.sim = sim = await SimBay(settings).start()
+        for u, slot in zip(sim.units, self.slots, strict=True):
             make_reference(u)
-            seat(u, self.sim.fixture, slot, 0.0)
+            seat(u, sim.fixture, slot, 0.0)
         self._seat = seat
-        ep = self.sim.endpoints()
-        return f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}", [u.port.path for u in self.sim.units]
+        ep = sim.endpoints()
+        return f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}", [u.port.path for u in sim.units], sim.world
 
     async def __aexit__(self, *exc) -> None:
         for r in self.refs:
             await r.driver.close()
-        if self.gimbal is not None:
+        if self._gimbal is not None:
             with contextlib.suppress(Exception):  # park; a gimbal that faulted is left where it is
-                await self.gimbal.move_to(0.0, 0.0, velocity=90.0, accel=360.0)
-            await self.gimbal.close()
+                await self._gimbal.move_to(0.0, 0.0, velocity=90.0, accel=360.0)
+            await self._gimbal.close()
         if self.sim is not None:
             await self.sim.stop()
 
@@ -123,7 +145,7 @@ class Session:
         from station.protocol.messages import Content
 
         n = round(CAPTURE_S * 500)
-        firsts = {}
+        firsts: dict[str, int] = {}
         for r in self.refs:
             await r.driver.stream_start(500, int(Content.CAL))
             st = await r.driver.status()
@@ -145,7 +167,7 @@ class Session:
                                   seat_deg, r.serial))
         return out
 
-    async def ring_settle(self, progress) -> float:
+    async def ring_settle(self, progress: Callable[[str], None]) -> float:
         """The fixture's settle, measured: each axis stops alone from 360 °/s² with the reference units
         streaming, and station.calib.ringdown.measured_settle says how long after in-position their gyros
         took to be still; the longest of every unit and axis."""
@@ -172,7 +194,8 @@ class Session:
             await self.gimbal.move_to(*back, velocity=180.0, accel=360.0)
         return worst
 
-    async def run_poses(self, poses, seat_deg: float, progress) -> list[RefCapture]:
+    async def run_poses(self, poses: Sequence[tuple[float, float]], seat_deg: float,
+                        progress: Callable[[str], None]) -> list[RefCapture]:
         caps = []
         for k, (o, i) in enumerate(poses):
             await self.pose(o, i)

@@ -18,18 +18,29 @@ import contextlib
 import logging
 import time
 import uuid
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from station import __version__
 from station.devices.gimbal import GimbalDriver
 from station.devices.gimbal_profile import AxisStatus, GimbalError, latch_text
-from station.engine.runner import StationInfo
+from station.engine.plan import Plan
+from station.engine.runner import Engine, StationInfo
 from station.recipes.words import explain_dict
-from station.runs import BayEndpoints, run_plate
+from station.runs import BayEndpoints, PlateResult, run_plate
 from station.service.bay_gates import BayGates
 from station.service.fixture_gate import CODES as FIXTURE_CODES
+from station.service.fixture_gate import FixtureGate
 from station.service.journal import Journal
+
+if TYPE_CHECKING:  # the records store is opened by the service (station/service/service.py), not imported here
+    from db.forward import ForwardingStore
+    from db.store import RecordStore
+    from station.engine.documents import DocumentBus, Subscription
+    from station.fixture_use import FixtureUse
+    from station.recipes.predict import Prediction
 
 log = logging.getLogger(__name__)
 
@@ -45,13 +56,20 @@ class BayBusy(RuntimeError):
 @dataclass
 class ServiceContext:
     station: str
-    plan: object  # station.engine.plan.Plan
-    prediction: object  # station.recipes.predict.Prediction
-    writer: object  # RecordStore or ForwardingStore
+    plan: Plan
+    prediction: Prediction
+    writer: RecordStore | ForwardingStore
     data_dir: Path
     speed: float
     journal: Journal
-    notify: object = None  # called with no argument whenever a bay's status changes
+    notify: Callable[[], object] | None = None  # called whenever a bay's status changes
+
+    @property
+    def store(self) -> RecordStore:
+        """The store on this machine: a ForwardingStore's local one (audit events, retest checks and the
+        fixture records are local), else the writer itself."""
+        # holds: a ForwardingStore's `local` is its RecordStore, and a writer without one is a RecordStore
+        return cast("RecordStore", getattr(self.writer, "local", self.writer))
 
 
 @dataclass
@@ -72,10 +90,11 @@ class BayController(BayGates):
         self.sim = sim  # fixtures.bay.SimBay of a simulated bay (swaps the plate in `load`)
         self.plate_size, self.accepts_batch = plate_size, accepts_batch
         # a simulated bay's fixture names itself (sim-K: drawn from seed K), so no model is applied to another one
-        self.fixture_id = fixture_id or (getattr(sim, "fixture_id", f"sim-{name}") if sim is not None else name)
+        own_id = getattr(sim, "fixture_id", f"sim-{name}") if sim is not None else name
+        self.fixture_id: str = fixture_id or own_id
         self.state = "idle"
-        self.engine = None
-        self.prediction = None  # the running plate's: its plan's settles from the run's fixture model
+        self.engine: Engine | None = None
+        self.prediction: Prediction | None = None  # the running plate's: its plan's settles from the run's model
         self.task: asyncio.Task | None = None
         self.serials: list[str | None] = []
         self.operator: str | None = None
@@ -86,13 +105,13 @@ class BayController(BayGates):
         self.changed_at = time.time()
         self.step: dict | None = None
         self.plates_done = 0
-        self.fixture_gate = None  # station.service.fixture_gate.FixtureGate when the bay needs fixture checks
+        self.fixture_gate: FixtureGate | None = None  # when the bay needs fixture checks
         self.holding = False  # the last plate is the operator's until she clears it: no queued work meanwhile
         self.operator_abort = False  # this plate was aborted by a person (not a fault or a shutdown)
-        self._fixture = None  # the plate's station.fixture_use.FixtureUse (None: a fixture-frame recipe)
+        self._fixture: FixtureUse | None = None  # the plate's fixture model (None: a fixture-frame recipe)
 
     # ---- control ---------------------------------------------------------------------------------------
-    def start(self, serials: list[str | None], operator: str, batch_id: str | None = None,
+    def start(self, serials: Sequence[str | None], operator: str, batch_id: str | None = None,
               on_done=None, command_id: str | None = None) -> asyncio.Task:
         if self.state == "faulted":
             why = "; ".join(f"{a['code']}: {a['message']}" for a in self.alarms[-3:])
@@ -193,7 +212,7 @@ class BayController(BayGates):
         def axes(st) -> list[dict] | None:
             return None if st is None else [_axis(a) for a in st.axes.values()]
 
-        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        store = self.ctx.store
         try:
             store.record_event(operator or "unknown", "bay.reset", "bays", f"{self.ctx.station}/{self.name}",
                                before={"alarms": [{k: a[k] for k in ("code", "message")} for a in self.alarms],
@@ -205,7 +224,7 @@ class BayController(BayGates):
 
     # ---- the plate -------------------------------------------------------------------------------------
     def _refused(self, serials: list[str]) -> list[str]:
-        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        store = self.ctx.store
         out = []
         for serial in serials:
             try:
@@ -262,7 +281,7 @@ class BayController(BayGates):
                 with contextlib.suppress(Exception):
                     on_done(self, result)
 
-    def _on_engine(self, engine) -> None:
+    def _on_engine(self, engine: Engine) -> None:
         self.engine = engine
         if engine.plan is not self.ctx.plan:  # run_plate resolved the model settles: progress by those seconds
             from station.recipes.predict import predict
@@ -270,11 +289,11 @@ class BayController(BayGates):
             self.prediction = predict(engine.plan)
         self.ctx.journal.update(self.name, run_uid=engine.run_uid)
 
-    def _observer(self, bus) -> asyncio.Task:
+    def _observer(self, bus: DocumentBus) -> asyncio.Task:
         sub = bus.subscribe(f"status-{self.name}", maxsize=500)
         return asyncio.create_task(self._follow(sub), name=f"status-{self.name}")
 
-    async def _follow(self, sub) -> None:
+    async def _follow(self, sub: Subscription) -> None:
         steps = self.ctx.plan.steps
         async for doc in sub:
             if doc.kind == "event_page" and doc.descriptor == "steps":
@@ -284,7 +303,7 @@ class BayController(BayGates):
             elif doc.kind == "event_page" and (doc.descriptor == "engine" or doc.descriptor.endswith("/result")):
                 self._touch()
 
-    def _finished(self, result) -> None:
+    def _finished(self, result: PlateResult) -> None:
         rep = result.report
         self.last = LastPlate(
             [{"slot": i + 1, "serial": s.serial or s.expected_serial, "outcome": str(s.outcome) if s.outcome else None,

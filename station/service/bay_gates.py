@@ -6,28 +6,50 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import TYPE_CHECKING, Any, Protocol
 
 from station.devices.gimbal import GimbalDriver
 from station.devices.gimbal_profile import GimbalError, latch_text
 from station.service.fixture_gate import CODES as FIXTURE_CODES
 
+if TYPE_CHECKING:  # bay.py imports this module: its context is named for the checker only
+    from station.fixture_use import FixtureUse
+    from station.service.bay import ServiceContext
+    from station.service.fixture_gate import FixtureGate
+
 log = logging.getLogger("station.service.bay")  # the bay's logger, as before the split
+
+
+class _Bay(Protocol):
+    """What the checks read and call of the controller they are mixed into (the `self` of BayGates' methods)."""
+
+    name: str
+    ctx: ServiceContext
+    sim: Any  # fixtures.bay.SimBay, which the station does not import
+    fixture_id: str
+    plate_size: int
+    state: str
+    alarms: list[dict]
+    fixture_gate: FixtureGate | None
+
+    def resolve_fixture(self) -> FixtureUse | None: ...
+    def gimbal_url(self) -> str: ...
+    def _set_state(self, state: str) -> None: ...
+    def _fault(self, code: str, message: str) -> None: ...
 
 
 class BayGates:
     """BayController's pre-plate checks; they read and fault the controller's own state."""
 
-
-    def resolve_fixture(self):
+    def resolve_fixture(self: _Bay) -> FixtureUse | None:
         """The fixture model this bay's plates calibrate with (station.fixture_use.resolve, over every slot of the
         bay); an ideal simulated fixture needs none. Raises FixtureModelMissing when the store has none."""
         from station.fixture_use import FixtureUse, resolve
 
         given = FixtureUse() if self.sim is not None and getattr(self.sim, "ideal_fixture", False) else None
-        store = getattr(self.ctx.writer, "local", self.ctx.writer)
-        return resolve(self.ctx.plan, self.fixture_id, store, given, range(self.plate_size))
+        return resolve(self.ctx.plan, self.fixture_id, self.ctx.store, given, range(self.plate_size))
 
-    def model_refusal(self) -> str | None:
+    def model_refusal(self: _Bay) -> str | None:
         """Why a plate cannot start for want of a fixture model, or None."""
         from station.fixture_use import FixtureModelMissing
 
@@ -37,7 +59,7 @@ class BayGates:
             return f"{self.name} refuses to start: {exc}"
         return None
 
-    def check_fixture(self) -> str | None:
+    def check_fixture(self: _Bay) -> str | None:
         """Before a plate: a bay whose fixture check is due or failed faults (FIXTURE_CHECK_*) and refuses,
         saying why; a newer passing check clears that fault by itself. None when the bay may start."""
         if self.fixture_gate is None or self.state not in ("idle", "faulted"):
@@ -55,12 +77,13 @@ class BayGates:
             self._fault(code, text)
         return f"{self.name} refuses to start: {text} (or a technician resets the bay to override, audited)"
 
-    def _override_fixture(self, operator, reason, command_id, alarms: list[dict]) -> str:
+    def _override_fixture(self: _Bay, operator: str | None, reason: str | None, command_id: str | None,
+                          alarms: list[dict]) -> str:
         """A technician's reset of a bay that refused for its fixture check: production goes on, audited."""
         if not alarms or self.fixture_gate is None:
             return ""
         o = self.fixture_gate.grant_override()
-        store = getattr(self.ctx.writer, "local", self.ctx.writer)
+        store = self.ctx.store
         try:
             store.record_event(operator or "unknown", "bay.fixture_override", "bays", f"{self.ctx.station}/{self.name}",
                                before={"alarms": [{k: a[k] for k in ("code", "message")} for a in alarms]},
@@ -71,7 +94,7 @@ class BayGates:
         until = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(o["until"]))
         return f"; fixture check overridden until {until} or the next check"
 
-    async def check_gimbal(self) -> str | None:
+    async def check_gimbal(self: _Bay) -> str | None:
         """Before a plate: an idle bay whose gimbal holds an e-stop or alarm faults (with the drive's code)
         and refuses; returns why, or None. A gimbal that does not answer is left to the run's own checks."""
         if self.state != "idle":

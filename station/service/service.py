@@ -11,6 +11,7 @@ import contextlib
 import logging
 import sys
 import time
+from typing import cast
 
 from station import __version__
 from station.recipes.compiler import compile_recipe
@@ -74,11 +75,12 @@ class StationService:
                 sim = await self.sim_factory(b.name, b.sim, st.speed)
                 self.sims.append(sim)
             else:
-                endpoints = BayEndpoints(b.gimbal, list(b.units))
+                # holds: BayConfig's validator gives a bay without `sim` a `gimbal`
+                endpoints = BayEndpoints(cast(str, b.gimbal), list(b.units))
             self.bays[b.name] = bay = BayController(b.name, ctx, endpoints, sim, b.plate_size, b.accepts_batch,
                                                     b.fixture_id)
             if b.fixture_check_required:
-                bay.fixture_gate = FixtureGate(getattr(self.writer, "local", self.writer), bay.fixture_id,
+                bay.fixture_gate = FixtureGate(ctx.store, bay.fixture_id,
                                                b.check_interval_h)
                 bay.check_fixture()  # the operator's screen says at once when a check is due
         # simulated fixtures with no model yet: characterised first, all bays at once
@@ -108,8 +110,8 @@ class StationService:
             pass
         from station.fixture_auto import characterise_sim_fixture
 
-        store = getattr(self.writer, "local", self.writer)
-        await characterise_sim_fixture(sim.settings, bay.fixture_id, store, bay.ctx.data_dir, "station service",
+        await characterise_sim_fixture(sim.settings, bay.fixture_id, bay.ctx.store, bay.ctx.data_dir,
+                                       "station service",
                                        say=lambda line: print(f"station: bay {bay.name}: {line}",
                                                               file=sys.stderr, flush=True))
 
@@ -262,11 +264,12 @@ class StationService:
         """Remove the recordings the policy says (hashing them is file I/O: in a thread), never a running plate's."""
         if not self.retention.active:
             return []
-        keep = {str(e.get("run_uid"))[:8] for e in self.ctx.journal.entries() if e.get("run_uid")}
-        store = getattr(self.writer, "local", self.writer)
+        if (ctx := self.ctx) is None:
+            raise RuntimeError("the station service applies retention once it has started")
+        keep = {str(e.get("run_uid"))[:8] for e in ctx.journal.entries() if e.get("run_uid")}
         try:
             self._disk = None
-            return await asyncio.to_thread(apply_retention, self.ctx.data_dir / "runs", self.retention, store,
+            return await asyncio.to_thread(apply_retention, ctx.data_dir / "runs", self.retention, ctx.store,
                                            f"{self.name}:retention", keep)
         except Exception:
             log.exception("retention: the policy could not be applied")
@@ -299,7 +302,7 @@ class StationService:
         return self._disk[1]
 
     async def _report_loop(self) -> None:
-        if self.link is None:
+        if self.link is None or self.cfg.dashboard is None:  # the link is made only for a [dashboard]
             return
         heartbeat = self.cfg.dashboard.heartbeat_s
         while not self._loops_stop:
