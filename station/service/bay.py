@@ -35,7 +35,7 @@ from station.service.fixture_gate import CODES as FIXTURE_CODES
 from station.service.fixture_gate import FixtureGate
 from station.service.journal import Journal
 
-if TYPE_CHECKING:  # the records store is opened by the service (station/service/service.py), not imported here
+if TYPE_CHECKING:  # for the checker only: the service opens the records store, the rest is imported where used
     from db.forward import ForwardingStore
     from db.store import RecordStore
     from station.engine.documents import DocumentBus, Subscription

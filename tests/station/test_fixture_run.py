@@ -4,6 +4,7 @@ fails once the base has drifted 0.05°."""
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 from pathlib import Path
@@ -20,6 +21,7 @@ from fixtures.unit.model import unit_rng
 from station.calib.fixture import FixtureModel as StationModel
 from station.calib.fixture_fit import in_gauge
 from station.fixture_run import main
+from station.fixture_session import Session
 
 SEED, FIXTURE_SEED = 1, 47  # a fixture seed tests/fixtures does not use
 
@@ -130,3 +132,10 @@ def test_characterise_measures_the_settle_of_the_ring_down(characterised):
     needed = max(r.settle_s(360.0, UNIT_VIBRATION_DPS) for r in rings)
     aimed = max(r.settle_s(360.0) for r in rings)
     assert needed < settle <= aimed + BLOCK_S + SETTLE_MARGIN_S, (settle, needed, aimed)
+
+
+def test_a_session_has_no_clock_or_gimbal_until_it_opens():
+    s = Session(argparse.Namespace(speed=1.0), [0])
+    for name in ("clock", "gimbal"):
+        with pytest.raises(RuntimeError, match="not open"):
+            getattr(s, name)
