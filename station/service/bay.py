@@ -21,7 +21,7 @@ import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from station import __version__
 from station.devices.gimbal import GimbalDriver
@@ -82,12 +82,16 @@ class LastPlate:
     expected_s: float | None = None  # that plate's prediction (its plan's settles from the run's fixture model)
 
 
+# called with the bay and its plate's result (None: the plate failed outside the engine) once a plate ends
+OnDone = Callable[["BayController", PlateResult | None], object]
+
+
 class BayController(BayGates):
-    def __init__(self, name: str, ctx: ServiceContext, endpoints=None, sim=None, plate_size: int = 8,
-                 accepts_batch: bool = True, fixture_id: str | None = None) -> None:
+    def __init__(self, name: str, ctx: ServiceContext, endpoints: BayEndpoints | None = None, sim: Any = None,
+                 plate_size: int = 8, accepts_batch: bool = True, fixture_id: str | None = None) -> None:
         self.name, self.ctx = name, ctx
-        self.endpoints = endpoints  # BayEndpoints of a hardware bay
-        self.sim = sim  # fixtures.bay.SimBay of a simulated bay (swaps the plate in `load`)
+        self.endpoints = endpoints  # a hardware bay's
+        self.sim = sim  # fixtures.bay.SimBay of a simulated bay (swaps the plate in `load`; not imported here)
         self.plate_size, self.accepts_batch = plate_size, accepts_batch
         # a simulated bay's fixture names itself (sim-K: drawn from seed K), so no model is applied to another one
         own_id = getattr(sim, "fixture_id", f"sim-{name}") if sim is not None else name
@@ -112,7 +116,7 @@ class BayController(BayGates):
 
     # ---- control ---------------------------------------------------------------------------------------
     def start(self, serials: Sequence[str | None], operator: str, batch_id: str | None = None,
-              on_done=None, command_id: str | None = None) -> asyncio.Task:
+              on_done: OnDone | None = None, command_id: str | None = None) -> asyncio.Task:
         if self.state == "faulted":
             why = "; ".join(f"{a['code']}: {a['message']}" for a in self.alarms[-3:])
             raise BayBusy(f"{self.name} is faulted ({why}); a technician must reset it before a plate can start")
@@ -206,7 +210,12 @@ class BayController(BayGates):
         if self.sim is not None:
             m = self.sim.endpoints()["modbus"]
             return f"tcp://{m['host']}:{m['port']}"
-        return self.endpoints.gimbal_url
+        return self._hardware().gimbal_url
+
+    def _hardware(self) -> BayEndpoints:
+        if self.endpoints is None:  # StationService gives every bay a simulator or endpoints
+            raise RuntimeError(f"{self.name} has neither a simulator nor a gimbal and units")
+        return self.endpoints
 
     def _audit_reset(self, operator, reason, command_id, before, after, cleared: bool, error: str | None) -> None:
         def axes(st) -> list[dict] | None:
@@ -241,10 +250,11 @@ class BayController(BayGates):
             return BayEndpoints(f"tcp://{ep['modbus']['host']}:{ep['modbus']['port']}",
                                 [u["port"] for u in ep["units"]], [u["serial"] for u in ep["units"]])
         # hardware: slot i is port i; empty slots are left out of the run
-        pairs = [(p, s) for p, s in zip(self.endpoints.unit_ports, self.serials, strict=False) if s]
-        return BayEndpoints(self.endpoints.gimbal_url, [p for p, _ in pairs], [s for _, s in pairs])
+        hw = self._hardware()
+        pairs = [(p, s) for p, s in zip(hw.unit_ports, self.serials, strict=False) if s]
+        return BayEndpoints(hw.gimbal_url, [p for p, _ in pairs], [s for _, s in pairs])
 
-    async def _run(self, on_done) -> None:
+    async def _run(self, on_done: OnDone | None) -> None:
         plan, ctx = self.ctx.plan, self.ctx
         plate_id = str(uuid.uuid4())
         info = StationInfo(ctx.station, self.name, self.operator or "unknown", self.fixture_id, __version__)
