@@ -98,8 +98,8 @@ def _timed_select(self, timeout=None):
 
 def _instrument() -> None:
     import fixtures.bay as fb
+    import station.cli.run_plate as rc
     import station.fixture_auto as fa
-    import station.run_cli as rc
     from station.engine.runner import Engine
 
     def phased(fn, label):

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
 from station.analysis import analyze_unit
-from station.analyze_cmd import analyze_command
+from station.cli.analyze import analyze_command
 from station.engine.documents import Descriptor, DocumentBus, EventPage, Start, Stop, new_uid
 from station.engine.plan import Limit
 from station.recording.layout import (

@@ -10,10 +10,10 @@ from datetime import timedelta
 
 import pytest
 
-from db.cli import main as cli_main
 from db.export import export_csv, export_json
 from db.queries import RunFilter, failure_pareto, find_runs, yields
 from db.stats import measurement_stats, parameter_stats
+from station.cli import main as cli_main
 from station.recipes.words import explain
 from tests.db.helpers import T0, make_record
 

@@ -184,7 +184,7 @@ def test_cli_verify_finds_the_heads_file_beside_the_data_dir_by_itself(tmp_path)
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("STATION_DB", "STATION_DATA_DIR", "STATION_HEADS_FILE")}
-    return subprocess.run([sys.executable, "-m", "db.cli", "records", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "station.cli", "records", *args], capture_output=True, text=True,
                           timeout=60, env=env)
 
 

@@ -199,5 +199,5 @@ def _children(store, conn, run_id):
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "db.cli", "records", *args], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "station.cli", "records", *args], capture_output=True, text=True, timeout=60
     )

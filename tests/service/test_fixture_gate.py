@@ -13,7 +13,7 @@ import sqlalchemy as sa
 
 from db.schema import audit_events
 from db.store import RecordStore
-from station.service.cli import start_sim_bay
+from station.cli.serve import start_sim_bay
 from station.service.config import load_config
 from station.service.service import StationService
 from tests.service.helpers import station_toml, wait_for

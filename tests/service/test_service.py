@@ -10,7 +10,7 @@ import sqlalchemy as sa
 
 from db.schema import runs
 from db.store import RecordStore
-from station.service.cli import start_sim_bay
+from station.cli.serve import start_sim_bay
 from station.service.config import ConfigError, load_config
 from station.service.service import StationService
 from tests.db.helpers import make_record

@@ -7,7 +7,7 @@ import pytest
 
 from db.store import RecordStore
 from fixtures.unit.calset import CalSet
-from station.analyze_cmd import analyze_command
+from station.cli.analyze import analyze_command
 from station.recording.layout import PLATE_TOPICS, UNIT_TOPICS
 from station.recording.reader import read_run
 from station.results import Outcome

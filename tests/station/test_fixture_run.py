@@ -1,6 +1,6 @@
-"""`station fixture characterise|check` (station/fixture_run.py) against an in-process simulated bay with a
-realistic fixture: the model found against the simulator's truth, a check that passes on the same fixture and
-fails once the base has drifted 0.05°."""
+"""`station fixture characterise|check` (station/cli/fixture.py, station/fixture_run.py) against an in-process
+simulated bay with a realistic fixture: the model found against the simulator's truth, a check that passes on
+the same fixture and fails once the base has drifted 0.05°."""
 
 from __future__ import annotations
 
@@ -20,10 +20,14 @@ from fixtures.reference import RESIDUAL_MAX_DEG
 from fixtures.unit.model import unit_rng
 from station.calib.fixture import FixtureModel as StationModel
 from station.calib.fixture_fit import in_gauge
-from station.fixture_run import main
+from station.cli import main as station_main
 from station.fixture_session import Session
 
 SEED, FIXTURE_SEED = 1, 47  # a fixture seed tests/fixtures does not use
+
+
+def main(argv: list[str]) -> int:
+    return station_main(["fixture", *argv])
 
 
 def _sim(tmp_path, *extra: str, records: bool = False) -> list[str]:

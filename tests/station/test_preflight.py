@@ -19,7 +19,7 @@ from pyModbusTCP.client import ModbusClient
 
 from db.store import RecordStore
 from fixtures.bay import BaySettings, SimBay
-from station.analyze_cmd import analyze_command
+from station.cli.analyze import analyze_command
 from station.devices.port_lock import PortLock
 from station.engine.runner import StationInfo
 from station.fixture_use import FixtureUse

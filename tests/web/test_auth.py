@@ -13,9 +13,9 @@ import pytest
 
 from db.models import utcnow
 from db.store import RecordStore
+from station.cli.users import add_parser as add_users_parser
 from tests.web.conftest import admin_token, bearer, login
 from tests.web.live import FAST_PASSWORDS, live_dashboard, password_of
-from web.users_cli import add_users_parser
 
 LOGIN = "/api/v1/session"
 
@@ -211,7 +211,7 @@ def _cli(argv, monkeypatch, stdin=""):
 def test_cli_users_end_to_end(tmp_path, monkeypatch, capsys):
     url = f"sqlite:///{tmp_path / 'station.db'}"
     monkeypatch.setenv("NTARS_DB", url)  # the default --db
-    monkeypatch.setattr("web.users_cli.Passwords", lambda: FAST_PASSWORDS)
+    monkeypatch.setattr("station.cli.users.Passwords", lambda: FAST_PASSWORDS)
     assert _cli(["users", "create-admin", "boss", "--password-stdin"], monkeypatch, "boss-secret-1\n") == 0
     assert _cli(["users", "create-admin", "boss", "--password-stdin"], monkeypatch, "boss-secret-1\n") == 1
     assert "already exists" in capsys.readouterr().err

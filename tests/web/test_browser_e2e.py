@@ -117,7 +117,7 @@ class RealLine:
         self.wait(lambda: self.line_bay() is not None, 10, "the station's first report")
 
     async def _station_main(self) -> None:
-        from station.service.cli import start_sim_bay
+        from station.cli.serve import start_sim_bay
         from station.service.service import StationService
 
         self._loop = asyncio.get_running_loop()

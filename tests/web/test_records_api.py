@@ -15,7 +15,7 @@ import httpx
 import pytest
 from mcap.reader import make_reader
 
-from station.analyze_cmd import analyze_command
+from station.cli.analyze import analyze_command
 from station.recipes.words import explain, fmt_number
 from station.recording.retention import BUSY_S, RetentionPolicy, apply_retention
 from tests.web import records_data as rd

@@ -39,7 +39,7 @@ def test_enable_brings_the_login_back_but_not_the_old_tokens(dashboard, web_stor
 def test_cli_enable(dashboard, web_store, capsys):
     import argparse
 
-    from web.users_cli import add_users_parser
+    from station.cli.users import add_parser as add_users_parser
 
     base, _ = dashboard
     url = str(web_store.engine.url)

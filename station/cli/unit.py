@@ -2,15 +2,28 @@
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import sys
 
-from station.devices.unit import UnitDriver, UnitError
-from station.protocol.messages import CalState, Content
+
+def add_parser(sub) -> None:
+    u = sub.add_parser("unit", help="bench work on one unit")
+    u.add_argument("action", choices=("info", "stream", "cal-get", "reset"))
+    u.add_argument("--port", required=True)
+    u.add_argument("--seconds", type=float, default=2.0, help="stream: how long")
+    u.add_argument("--rate", type=int, default=50, help="stream: samples per second")
+    u.add_argument("--speed", type=float, default=1.0, help="time scale of a simulated unit")
+    u.add_argument("--json", action="store_true")
+    u.set_defaults(func=unit_command)
 
 
-async def _unit(args) -> int:
+async def _unit(args: argparse.Namespace) -> int:
+    # the driver is imported once the command runs, not to build the parser (station.cli.CORE_COMMANDS)
+    from station.devices.unit import UnitDriver
+    from station.protocol.messages import CalState, Content
+
     async with UnitDriver(args.port, time_scale=args.speed) as drv:
         if args.action == "info":
             ident, st = await drv.identify(), await drv.status()
@@ -36,7 +49,9 @@ async def _unit(args) -> int:
     return 0
 
 
-def unit_command(args) -> int:
+def unit_command(args: argparse.Namespace) -> int:
+    from station.devices.unit import UnitError
+
     if not args.speed > 0:
         print(f"station: unit: --speed must be > 0, got {args.speed:g}", file=sys.stderr)
         return 2

@@ -1,6 +1,6 @@
 """What every `station` command shares: the exit codes and where the station's data and records live. A leaf
-(nothing of the commands' own), so a command module imports it without importing `station.cli`, which
-imports every command: that made cli <-> run_cli (and <-> fixture_run) an import cycle."""
+of station/cli/ (nothing of the commands' own), so a command module imports it without importing the package's
+`main`, which imports every command."""
 
 from __future__ import annotations
 

@@ -39,7 +39,7 @@ def _username(value: str) -> str:
     return value
 
 
-def add_users_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register `users` and its commands on an argparse subparsers object; each sets `func(args) -> exit code`."""
     p = subparsers.add_parser("users", help="dashboard users and API tokens", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 DEMO_USERS = {"admin": "admin", "olga": "operator", "tom": "technician", "quinn": "quality"}
 
 
-def add_demo_parser(sub) -> None:
+def add_parser(sub) -> None:
     d = sub.add_parser("demo", help="a simulated bay, the station and the dashboard, calibrating without end")
     d.add_argument("--speed", type=float, default=5.0, help="simulated seconds per wall second at most (1 = real time)")
     d.add_argument("--host", default="127.0.0.1")
@@ -33,7 +33,7 @@ def add_demo_parser(sub) -> None:
                         "characterises once at its first start")
     d.add_argument("--keep-mb", type=float, default=200.0,
                    help="the recordings' retention cap: the oldest are removed (audited) past this many MB")
-    d.add_argument("--recipe", default=str(Path(__file__).resolve().parent.parent / "recipes/nt-ars-standard.toml"))
+    d.add_argument("--recipe", default=str(Path(__file__).resolve().parents[2] / "recipes/nt-ars-standard.toml"))
     d.set_defaults(func=demo_command)
 
 
@@ -73,8 +73,8 @@ async def run_demo(args, ready=None) -> int:
     from db.batches import BatchQueue
     from db.policy import Policy
     from db.store import RecordStore
+    from station.cli.serve import start_sim_bay
     from station.recipes.compiler import compile_recipe
-    from station.service.cli import start_sim_bay
     from station.service.config import (
         BayConfig,
         DashboardSection,

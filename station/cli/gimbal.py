@@ -19,7 +19,7 @@ from station.devices.gimbal_profile import AxisStatus, GimbalError, GimbalStatus
 EXIT_OK, EXIT_LATCHED, EXIT_USAGE = 0, 1, 2
 
 
-def add_gimbal_parser(sub) -> None:
+def add_parser(sub) -> None:
     g = sub.add_parser("gimbal", help="the gimbal's e-stop and alarm latches: look at them, or clear them "
                                       "(a technician, after checking the fixture)")
     g.add_argument("action", choices=("status", "clear"))

@@ -11,7 +11,7 @@ import signal
 import sys
 
 
-def add_serve_parser(sub) -> None:
+def add_parser(sub) -> None:
     s = sub.add_parser("serve", help="run the station service: several bays, fed by the dashboard and a queue")
     s.add_argument("--config", required=True, help="station.toml (see docs/operations.md)")
     s.add_argument("--speed", type=float, default=None, help="override [station] speed (simulated bays)")

@@ -1,8 +1,5 @@
-"""`station records ...`: show, export, verify, heads, status, forward-status, migrate, grant.
-
-`station/cli.py` calls `add_records_parser(subparsers)`; the parser sets `func` to a callable taking the
-parsed args and returning an exit code. `python -m db.cli records ...` runs the same commands stand-alone.
-"""
+"""`station records ...`: show, export, verify, heads, status, forward-status, migrate, grant (the records
+store's own logic is db's: db.store, db.queries, db.export, db.verify, db.roles)."""
 
 from __future__ import annotations
 
@@ -30,7 +27,7 @@ def _when(text: str) -> datetime:
     return t.replace(tzinfo=UTC) if t.tzinfo is None else t.astimezone(UTC)  # naive input is taken as UTC
 
 
-def add_records_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("records", help="calibration records: show, export, verify")
     p.add_argument(
         "--db", default=None, help="database URL (default: $STATION_DB, else SQLite in the data dir)"
@@ -276,13 +273,3 @@ def _dispatch(store: RecordStore, args) -> int:
     print(json.dumps(rows, indent=2, default=str) if rows else "no forwarding target configured")
     return 0
 
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m db.cli")
-    add_records_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -12,21 +12,31 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from station.analysis import UnitAnalysis, analyze_unit
-from station.engine.plan import Limit
-from station.recording.layout import CUT_METADATA
-from station.recording.reader import RESULT, read_run, recorded, unit_recordings
 from station.results import Outcome
+
+if TYPE_CHECKING:
+    from station.analysis import UnitAnalysis
+    from station.engine.plan import Limit
 
 # Recomputation is the same code on the same (losslessly recorded) numbers: anything above float noise
 # means the recording or the code changed.
 REPRODUCE_REL = 1e-9
 
 
+def add_parser(sub) -> None:
+    an = sub.add_parser("analyze", help="re-compute a run's parameters and measurements from its MCAP file")
+    an.add_argument("file")
+    an.add_argument("--json", action="store_true")
+    an.set_defaults(func=lambda a: analyze_command(a.file, a.json))
+
+
 def limits_from(recipe: dict | None) -> dict[str, Limit]:
     """The plan's limits as the start document's recipe carries them: {name: {low, high, unit}} or
     {name: [low, high(, unit)]}."""
+    from station.engine.plan import Limit
+
     out: dict[str, Limit] = {}
     for name, v in ((recipe or {}).get("limits") or {}).items():
         if isinstance(v, dict):
@@ -39,23 +49,24 @@ def limits_from(recipe: dict | None) -> dict[str, Limit]:
 def compare_parameters(analysis: UnitAnalysis, recorded_params: list[dict]) -> dict:
     """Largest difference between the recomputed host parameters and the recorded ones."""
     mine = {p.name: p for p in analysis.parameters if p.source == "host"}
-    worst = {"name": None, "diff": 0.0, "ok": True, "compared": 0, "missing": []}
+    name: str | None = None
+    largest, ok, compared, missing = 0.0, True, 0, []
     for r in recorded_params:
         if r.get("source") != "host":
             continue
         p = mine.get(r["name"])
         if p is None:
-            worst["missing"].append(r["name"])
-            worst["ok"] = False
+            missing.append(r["name"])
+            ok = False
             continue
-        worst["compared"] += 1
+        compared += 1
         value = float("nan") if r.get("value") is None else float(r["value"])
         diff = abs(p.value - value) if math.isfinite(value) else math.inf
         if diff > REPRODUCE_REL * max(1.0, abs(value)):
-            worst["ok"] = False
-        if worst["name"] is None or diff > worst["diff"]:
-            worst.update(name=r["name"], diff=diff)
-    return worst
+            ok = False
+        if name is None or diff > largest:
+            name, largest = r["name"], diff
+    return {"name": name, "diff": largest, "ok": ok, "compared": compared, "missing": missing}
 
 
 def _outcome(a: UnitAnalysis) -> str:
@@ -79,6 +90,11 @@ def _stop_result(run, serial: str) -> dict:
 
 def analyze_command(path: str | Path, json_out: bool = False, limits: dict[str, Limit] | None = None,
                     checks: dict | None = None) -> int:
+    # the analysis and the MCAP reader are imported once the command runs, not to build the parser
+    from station.analysis import analyze_unit
+    from station.recording.layout import CUT_METADATA
+    from station.recording.reader import RESULT, read_run, recorded, unit_recordings
+
     path = Path(path)
     if not path.is_file():
         print(f"station: analyze: {path}: {'not a file' if path.exists() else 'no such file'}", file=sys.stderr)
@@ -96,7 +112,7 @@ def analyze_command(path: str | Path, json_out: bool = False, limits: dict[str, 
     limits = limits if limits is not None else limits_from(recipe)
     checks = checks if checks is not None else dict(recipe.get("settings") or {})
     early = _ended_early(run)
-    units = []
+    units: list[dict[str, Any]] = []
     for rec in unit_recordings(run):
         a = analyze_unit(rec, limits, checks)
         res = recorded(run, rec.serial, RESULT)
@@ -131,6 +147,8 @@ def analyze_command(path: str | Path, json_out: bool = False, limits: dict[str, 
 
 def _unanalysed(run, seen: set[str]) -> list[str]:
     """Units the run knew (a result topic or the stop document) that left no samples to analyse."""
+    from station.recording.reader import RESULT
+
     names = set((run.stop or {}).get("results") or {})
     names |= {t.split("/")[1] for t in run.topics if t.startswith("unit/") and t.endswith("/" + RESULT)}
     return sorted(names - seen)

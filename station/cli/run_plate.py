@@ -9,8 +9,10 @@ import signal
 import sys
 import time
 import uuid
+from typing import TYPE_CHECKING
 
 from station import __version__
+from station.cli.env import EXIT_NOT_PASSED, EXIT_OK, EXIT_USAGE, data_dir, db_url
 from station.engine.runner import StationInfo
 from station.progress import progress_observer
 from station.recipes.words import explain_dict
@@ -18,11 +20,13 @@ from station.results import Outcome
 from station.runs import BayEndpoints, PlateResult, hurry, run_plate
 from station.service.journal import Journal, JournalBusy, recover
 
+if TYPE_CHECKING:
+    from db.forward import ForwardingStore
+    from db.store import RecordStore
+
 
 async def run_command(args, plan) -> int:
-    from station.cli_env import EXIT_NOT_PASSED, EXIT_OK, EXIT_USAGE, data_dir, db_url
-
-    writer = None
+    writer: RecordStore | ForwardingStore | None = None
     if not args.no_records:
         from db.forward import ForwardingStore
         from db.policy import Policy
@@ -70,7 +74,7 @@ async def run_command(args, plan) -> int:
             if ctl.signals_seen:
                 print("station: interrupted before anything moved", file=sys.stderr)
                 return 130
-            from station.gimbal_cli import latch_refusal
+            from station.cli.gimbal import latch_refusal
 
             refusal = await latch_refusal(endpoints.gimbal_url, args.speed)  # a latch is a person's to clear
             if refusal:
@@ -91,7 +95,9 @@ async def run_command(args, plan) -> int:
         if sim is not None:
             await sim.stop()
         if writer is not None:
-            if args.central:
+            from db.forward import ForwardingStore
+
+            if isinstance(writer, ForwardingStore):
                 writer.close(flush_timeout=5.0)  # give the forwarder a moment; what is left waits for next time
             else:
                 writer.close()
@@ -142,7 +148,6 @@ async def _fixture_use(args, plan, settings, fixture_id: str, writer):
     except FixtureModelMissing as exc:
         if settings is None:
             raise ValueError(f"{exc}, or give --fixture-model FILE") from None
-    from station.cli_env import data_dir
     from station.fixture_auto import characterise_sim_fixture
 
     return await characterise_sim_fixture(settings, fixture_id, store, data_dir(args), args.operator,

@@ -1,5 +1,4 @@
-"""`station web`: the line's dashboard on its own (for a line of several station processes), and the
-`station users` commands that manage its users."""
+"""`station web`: the line's dashboard on its own (for a line of several station processes)."""
 
 from __future__ import annotations
 
@@ -8,7 +7,7 @@ import sys
 from pathlib import Path
 
 
-def add_web_parsers(sub) -> None:
+def add_parser(sub) -> None:
     w = sub.add_parser("web", help="run the line's dashboard and HTTP API")
     w.add_argument("--db", default=None, help="records store URL (default $STATION_DB, else SQLite in ./var)")
     w.add_argument("--host", default=os.environ.get("NTARS_WEB_HOST", "127.0.0.1"))
@@ -29,9 +28,6 @@ def add_web_parsers(sub) -> None:
                    help="largest batch submission (POST /api/v1/batches), MiB")
     w.add_argument("--public-api-docs", action="store_true", help="serve /openapi.json and /api/docs without login")
     w.set_defaults(func=web_command)
-    from web.users_cli import add_users_parser
-
-    add_users_parser(sub)
 
 
 def web_command(args) -> int:
