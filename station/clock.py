@@ -12,7 +12,10 @@ the units sent before it goes on: a reader on it reads as soon as bytes come, ne
 (`lockstep()`), or each of the world's blocks would wait for that period.
 
 `hold()` marks a request in flight, or the station's own computing: a world clock does not advance meanwhile
-(a Modbus or serial exchange, an analysis, takes no simulated time), a wall clock ignores it. Timeouts
+(an analysis takes no simulated time, however slow the host), a wall clock ignores it. An exchange's hold
+names its time on the wire (`wire_s`: the request, the answer and the device's turnaround), which a world
+clock charges when the answer is in, so a simulated link costs what a real one does and never what the host's
+slowness adds. Timeouts
 (`timeout`, `wait_for`) expire on the clock, and never before `min_wall` wall seconds, because links and a
 busy event loop do not speed up.
 """
@@ -55,7 +58,8 @@ class WallClock:
     async def sleep(self, seconds: float) -> None:
         await asyncio.sleep(max(0.0, seconds) / self.scale)
 
-    def hold(self, max_wall_s: float | None = None) -> contextlib.AbstractContextManager:
+    def hold(self, max_wall_s: float | None = None, wire_s: float = 0.0, link: object = None
+             ) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext()
 
 
@@ -101,7 +105,8 @@ class TickClock:
         while (left := end - self.now()) > 0:
             await asyncio.sleep(min(left / self.scale, 0.005))
 
-    def hold(self, max_wall_s: float | None = None) -> contextlib.AbstractContextManager:
+    def hold(self, max_wall_s: float | None = None, wire_s: float = 0.0, link: object = None
+             ) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext()
 
 
@@ -110,13 +115,16 @@ def lockstep(clock) -> bool:
     return bool(getattr(clock, "lockstep", False))
 
 
-def hold(clock, max_wall_s: float | None = None) -> contextlib.AbstractContextManager:
-    """The clock's hold (see the module's doc) for at most `max_wall_s` (None: the clock's own bound), or
-    nothing for a clock without one."""
+def hold(clock, max_wall_s: float | None = None, wire_s: float = 0.0, link: object = None
+         ) -> contextlib.AbstractContextManager:
+    """The clock's hold (see the module's doc) for at most `max_wall_s` (None: the clock's own bound), charging
+    `wire_s` on `link` when it ends (one link's exchanges follow each other), or nothing for a clock without
+    one."""
     fn = getattr(clock, "hold", None)
     if fn is None:
         return contextlib.nullcontext()
-    return fn() if max_wall_s is None else fn(max_wall_s=max_wall_s)
+    kw: dict[str, object] = {} if max_wall_s is None else {"max_wall_s": max_wall_s}
+    return fn(**kw, wire_s=wire_s, link=link) if wire_s else fn(**kw)
 
 
 async def sleep(clock, seconds: float, min_wall: float = 0.0) -> None:

@@ -49,6 +49,9 @@ __all__ = ["DEFAULT_DRIVE_PROFILE", "AxisStatus", "DriveProfile", "GimbalDriver"
            "MoveTimeout", "PositionError"]
 
 log = logging.getLogger(__name__)
+# A read or write and its answer on the drives' link (Modbus RTU at 115 200 baud: ~30 bytes, the inter-frame
+# gaps, the drive's turnaround): what an exchange costs a simulated world's clock (station.clock `hold`)
+MODBUS_EXCHANGE_S = 0.005
 
 
 
@@ -124,7 +127,7 @@ class GimbalDriver:
     async def _call(self, method: str, *args, **kw):
         if self._link is None:
             raise GimbalLinkError(f"{self.url}: not connected")
-        with clk.hold(self.clock):  # a request takes no simulated time
+        with clk.hold(self.clock, wire_s=MODBUS_EXCHANGE_S, link=self._link):  # the host's slowness: no time
             return await self._link.call(method, *args, **kw)
 
     def _unit(self, axis: str) -> int:

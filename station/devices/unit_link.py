@@ -30,6 +30,9 @@ PACED_READ_MAX = 4096  # bytes: a read bringing more than this is not paced (the
 WATCH_S = 0.05  # the longest the reader sleeps without looking at the link watchdog
 STALL_S = 0.03  # wall-clock idle time after which a buffered partial frame is taken for junk
 MIN_WALL_S = 0.5  # no wait shorter than this in wall time: a busy event loop answers late, whatever the speed
+# A command and its answer at 921 600 baud (~60 bytes) and the firmware's turnaround: what an exchange costs
+# a simulated world's clock (station.clock `hold`); on hardware the line takes what it takes
+UNIT_EXCHANGE_S = 0.002
 _TAIL = MAX_PAYLOAD + OVERHEAD  # the parser never holds more than one frame's bytes
 
 
@@ -202,7 +205,7 @@ class UnitLink:
             except (serial.SerialException, OSError) as exc:
                 self._port_failed(exc)
                 raise UnitLinkLost(f"{self.port}: write failed: {exc}") from exc
-            with clk.hold(self.clock):  # an exchange takes no simulated time
+            with clk.hold(self.clock, wire_s=UNIT_EXCHANGE_S, link=self):  # the host's slowness: no time
                 return await clk.wait_for(self.clock, fut, self.timeout_s, self.min_wall_s)
         except TimeoutError:
             self._stats["timeouts"] += 1

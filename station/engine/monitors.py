@@ -14,7 +14,10 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 PUMP_WALL_S = 0.02  # wall time: it only moves what the readers took, and a stalled world waits for them
-GIMBAL_POLL_S = 0.1  # on the station's clock (a simulated bay's own time)
+# On the station's clock (a simulated bay's own time). Both drives' status every 0.2 s: an e-stop or alarm at
+# rest is seen within 0.2 s (the drive itself has already stopped; during a move the move's own polls see it
+# too). At 0.1 s these reads were 1,712 of a plate's ~2,130 Modbus exchanges and a fifth of its CPU.
+GIMBAL_POLL_S = 0.2
 
 
 async def stream_pump(engine: Engine) -> None:

@@ -4,6 +4,8 @@ an 8-unit run's wall time). Counted, not timed: the driver's paced reads and the
 
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 import pytest
 
@@ -74,3 +76,35 @@ async def test_the_hosts_computing_between_captures_takes_no_simulated_time(tmp_
         assert slot.cal_written_tick is not None
         # the last samples' arrival (a few of the engine's 10 ms waits on the clock), nothing more
         assert slot.cal_written_tick - last_capture <= 100, (slot.cal_written_tick, last_capture)
+
+
+async def test_exchanges_cost_their_wire_time_and_the_world_never_runs_between_them():
+    """A step's exchanges follow each other with only their wire time between them (UNIT_EXCHANGE_S each), even
+    while a far deadline would let the world run whole blocks; exchanges on separate links overlap. Before, the
+    world ran up to the station's next deadline between two exchanges, so a step's start moved with how often
+    the station polled the gimbal."""
+    from station.devices.unit_link import UNIT_EXCHANGE_S
+    from station.protocol.messages import TICK_HZ
+
+    wire = round(UNIT_EXCHANGE_S * TICK_HZ)
+    async with SimBay(BaySettings(units=2, speed=1000.0, seed=3, modbus_port=0)) as bay:
+        drivers = [UnitDriver(u.port.path, clock=bay.clock) for u in bay.units]
+        far = asyncio.ensure_future(bay.clock.sleep(30.0))  # the world may run 250-sample blocks meanwhile
+        try:
+            for d in drivers:
+                await d.open()
+            await drivers[0].status()
+            t0 = bay._sample
+            for _ in range(10):
+                await drivers[0].status()
+            assert bay._sample - t0 == 10 * wire, (bay._sample - t0, wire)
+            t0 = bay._sample
+            await asyncio.gather(drivers[0].status(), drivers[1].status())  # two lines at once
+            assert bay._sample - t0 == wire
+            t0 = bay._sample
+            await asyncio.gather(drivers[0].status(), drivers[0].status())  # one line: one after the other
+            assert bay._sample - t0 == 2 * wire
+        finally:
+            far.cancel()
+            for d in drivers:
+                await d.close()
