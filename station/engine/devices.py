@@ -23,12 +23,12 @@ from station.devices.gimbal_profile import AxisStatus, GimbalStatus
 from station.devices.stream_buffer import StreamBuffer
 from station.protocol.messages import CalData, CalResultEvent, Identity, Status
 
-__all__ = ["AxisStatus", "CalData", "CalResultEvent", "Gimbal", "GimbalStatus", "Identity", "Motion", "Status",
+__all__ = ["AxisStatus", "CalData", "CalResultEvent", "Gimbal", "GimbalStatus", "Identity", "MoveInProgress", "Status",
            "Unit"]
 
 
 @runtime_checkable
-class Motion(Protocol):
+class MoveInProgress(Protocol):
     """A move in progress (the driver's MoveStatus)."""
 
     async def wait(self) -> GimbalStatus:
@@ -54,7 +54,7 @@ class Gimbal(Protocol):
         ...
 
     async def move(self, outer: float | None = None, inner: float | None = None, *, velocity: float = 0.0,
-                   accel: float = 0.0, decel: float = 0.0) -> Motion:
+                   accel: float = 0.0, decel: float = 0.0) -> MoveInProgress:
         """Start a move to absolute targets (deg, deg/s, deg/s²) and return at once; GimbalFault if an axis
         is latched (nothing is sent then)."""
         ...

@@ -113,3 +113,13 @@ def test_expected_roll_pitch_table(pose, rp):
 def test_roll_pitch_vectorised():
     a = np.array([[0, 0, -1.0], [0.5, 0, -0.8660254]])
     np.testing.assert_allclose(roll_pitch(a), [[0, 0], [0, 30]], atol=1e-5)
+
+
+def test_the_calibration_math_and_the_wire_codec_name_the_same_faces():
+    # station.calib may import nothing of ours, so it keeps its own face table: held to the protocol's here
+    from station import calib
+    from station.protocol.messages import FACE_GRAVITY, FACES
+
+    assert sorted(calib.FACES) == sorted(FACES) and len(calib.FACES) == len(FACES) == 6
+    for face in FACES:
+        assert calib.FACE_VECTORS[face].tolist() == list(FACE_GRAVITY[face]), face
