@@ -67,14 +67,17 @@ async def test_sleepers_wake_when_the_world_reaches_their_deadline(bay):
 
 async def test_a_host_that_falls_behind_slows_the_world_instead_of_owing_it(bay):
     never = asyncio.get_running_loop().create_future()
-    watchdog = asyncio.ensure_future(clk.wait_for(bay.clock, never, 3.0))  # 3 simulated s
     await bay.clock.sleep(0.1)
     before = bay.clock.now()
+    # a timeout the 12 s of debt would fire, and the pace's lead and the wall time since never reach
+    watchdog = asyncio.ensure_future(clk.wait_for(bay.clock, never, 10.0))
     time.sleep(0.6)  # the event loop is stuck: at 20x that would be 12 s of debt on a wall x speed clock
+    t0 = time.monotonic()
     await asyncio.sleep(0.1)
+    since = time.monotonic() - t0
     after = bay.clock.now()
-    # no catching up: at most the pace's lead and the 0.1 s of wall time since (and a block) went by
-    assert after - before <= 20.0 * (0.1 + LEAD_WALL_S) + 0.5
+    # no catching up: at most the pace's lead and the wall time since (and a block) went by
+    assert after - before <= 20.0 * (since + LEAD_WALL_S) + 0.5, (after - before, since)
     assert not watchdog.done()  # so no timeout fired for the stall
     watchdog.cancel()
 
