@@ -126,11 +126,11 @@ def _instrument() -> None:
         return await stop(self)
 
     @contextlib.contextmanager
-    def timed_hold(self, max_wall_s=fb.HOLD_MAX_WALL_S):
+    def timed_hold(self, *args, **kw):  # the hold's own parameters, whatever the tree's version takes
         f = sys._getframe(2)
         key = f"{os.path.basename(f.f_code.co_filename)}:{f.f_code.co_name}"
         t = time.monotonic()
-        with hold(self, max_wall_s):
+        with hold(self, *args, **kw):
             yield
         HOLDS[key] += time.monotonic() - t
         HOLDS_N[key] += 1
