@@ -18,4 +18,7 @@ fi
 .venv/bin/ruff check .
 .venv/bin/lint-imports
 .venv/bin/mypy  # [tool.mypy] in pyproject.toml: what it checks, and the modules not checked yet
-exec .venv/bin/pytest -q "$@"
+# four workers on two cores: most tests wait on simulated links, sockets and subprocesses rather than compute
+# (166 % of CPU with four, one core with one); worksteal keeps the long plates from ending last on one worker.
+# TEST_WORKERS=0 runs in this process (a debugger, -x); arguments after the script's go to pytest.
+exec .venv/bin/pytest -q -n "${TEST_WORKERS:-4}" --dist worksteal "$@"
