@@ -1,11 +1,12 @@
 """Capacity of one station machine: CPU per unit streaming at 500 Hz, how many units it drives in real time
 without a dropped sample, and units per hour for one bay.
 
-Each bay's simulator is its own process (`station-sim --units 8 --speed S --modbus-port 0`) and one
-`station serve` process drives all of them as hardware-style bays (`gimbal = "tcp://..."`, `units = [ptys]`),
-so the station process's CPU is what a station with real hardware would spend; the simulators' CPU is
-reported apart. The standard recipe runs on every plate at once, fed from the service's CSV queue; the
-records (local SQLite) and the MCAP link channels give dropped samples, link errors and outcomes.
+Each bay's simulator is its own process (`station-sim --units 8 --speed S --modbus-port 0 --ideal-fixture`,
+each bay given that fixture's exact model) and one `station serve` process drives all of them as hardware-style
+bays (`gimbal = "tcp://..."`, `units = [ptys]`), so the station process's CPU is what a station with real
+hardware would spend; the simulators' CPU is reported apart. The standard recipe runs on every plate at once,
+fed from the service's CSV queue; the records (local SQLite) and the MCAP link channels give dropped samples,
+link errors and outcomes.
 
     .venv/bin/python -m benchmarks.bench_capacity --bays 1 --speed 5 --no-wait     # smoke test
     .venv/bin/python -m benchmarks.bench_capacity --bays 1,2,4,6 --speed 1          # the figures
@@ -162,11 +163,26 @@ class Procs:
 
 def start_sim(procs: Procs, i: int, speed: float) -> dict:
     p = procs.spawn(f"sim-{i + 1}", ["fixtures.cli", "--units", str(UNITS_PER_BAY), "--speed", str(speed),
-                                     "--modbus-port", "0", "--seed", str(i + 1)], stdout=subprocess.PIPE)
+                                     "--modbus-port", "0", "--seed", str(i + 1), "--ideal-fixture"],
+                    stdout=subprocess.PIPE)
     line = p.stdout.readline()  # the endpoints, one JSON line, once the bay is up
     if not line:
         raise RuntimeError(f"sim-{i + 1} did not start:\n{procs.log(f'sim-{i + 1}')}")
     return json.loads(line)
+
+
+def give_fixture_models(data_dir: Path, bays: list[dict]) -> None:
+    """A hardware bay calibrates only with a stored fixture model (docs/operations.md). The simulators run the
+    ideal fixture (capacity is about streaming, not the fixture), so each bay gets that fixture's exact model,
+    as a characterisation would have stored it; the bays' fixture check is off (no reference unit here)."""
+    from db.store import RecordStore
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    model = {"level_x_deg": 0.0, "level_y_deg": 0.0, "outer_offset_deg": 0.0, "inner_offset_deg": 0.0,
+             "nonorth_deg": 0.0, "mounts_deg": {str(s): [0.0, 0.0, 0.0] for s in range(UNITS_PER_BAY)}}
+    with RecordStore(f"sqlite:///{data_dir / 'records.sqlite'}") as store:
+        for ep in bays:
+            store.add_fixture_model(ep["fixture_id"], model, "bench_capacity")
 
 
 def station_toml(tmp: Path, bays: list[dict], speed: float, queue: Path) -> Path:
@@ -176,7 +192,8 @@ def station_toml(tmp: Path, bays: list[dict], speed: float, queue: Path) -> Path
         m = ep["modbus"]
         ports = ", ".join(f'"{u["port"]}"' for u in ep["units"])
         lines += ["[[bay]]", f'name = "bay-{i + 1}"', f'gimbal = "tcp://{m["host"]}:{m["port"]}"',
-                  f"units = [{ports}]", f"plate_size = {UNITS_PER_BAY}"]
+                  f"units = [{ports}]", f"plate_size = {UNITS_PER_BAY}", f'fixture_id = "{ep["fixture_id"]}"',
+                  "fixture_check = false"]
     path = tmp / "station.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -204,6 +221,7 @@ def run_capacity(n_bays: int, speed: float, log, profile: Path | None = None) ->
         queue.write_text("serial\n" + "\n".join(serials) + "\n")
         done = queue.with_name(queue.name + ".done.csv")
         cfg = station_toml(tmp, eps, speed, queue)
+        give_fixture_models(tmp / "data", eps)
         sims = [procs.procs[f"sim-{i + 1}"].pid for i in range(n_bays)]
         idle = Sampler(-1, sims)
         idle.poll(force=True)

@@ -177,7 +177,7 @@ def test_privileged_logins_are_named_and_a_station_refuses_them(line_db, tmp_pat
 def test_station_serve_refuses_a_superuser_central_login_unless_told(line_db, tmp_path):
     from tests.service.helpers import station_toml
 
-    cfg = station_toml(tmp_path, "st-a", {"bay-1": 1}, extra=f'central = "{line_db["superuser"]}"')
+    cfg = station_toml(tmp_path, "st-a", {"bay-1": 1}, true_models=True, extra=f'central = "{line_db["superuser"]}"')
     r = subprocess.run([sys.executable, "-m", "station.cli", "serve", "--config", str(cfg)], cwd=ROOT,
                        capture_output=True, text=True, timeout=120, env=_psql_env())
     assert r.returncode == 1 and "is a superuser" in r.stderr and "allow_privileged_db" in r.stderr, r.stderr

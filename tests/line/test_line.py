@@ -51,7 +51,6 @@ def start_line(line: Line) -> None:
     line.start_dashboard()
     line.start_station("st-a", seed=1)
     line.start_station("st-b", seed=11)
-    # each station characterises its simulated bays' fixtures (no model yet) before it serves: a minute or two
     wait_until(lambda: line.stations_online() == {"st-a", "st-b"}, 300, "both stations online", line)
     bays = {s["station"]: [b["bay"] for b in s["bays"]] for s in line.line()["stations"]}
     assert bays == {"st-a": ["bay-1", "bay-2"], "st-b": ["bay-1", "bay-2"]}

@@ -83,6 +83,9 @@ class Line:
             lines += ["[[bay]]", f'name = "bay-{i + 1}"', f"sim = {{ units = {units}, seed = {seed + i} }}"]
         path = d / "station.toml"
         path.write_text("\n".join(lines) + "\n")
+        # the bays' fixtures are known already: the line's point is distribution and durability, and four first
+        # starts' characterisations were a tenth of the whole suite's CPU (test_service tests that one)
+        helpers.store_true_fixture_models(d, [(units, seed + i) for i in range(bays)])
         return path
 
     def start_station(self, name: str, **kw) -> subprocess.Popen:

@@ -19,9 +19,31 @@ def fast_recipe(directory: Path) -> Path:
     return path
 
 
+def store_true_fixture_models(data_dir: Path, bays: list[tuple[int, int]]) -> None:
+    """Put each simulated bay's true fixture model (units, seed: its realistic fixture, drawn from the seed) in
+    the station's local records store, as a characterisation would have stored it: the service then finds a
+    model and does not characterise at its start (~12 s of CPU per bay). For tests whose point is not the
+    fixture; the characterisation at a first start is tested on its own (test_service, test_fixture_gate)."""
+    from db.store import RecordStore
+    from fixtures.bay import BaySettings
+    from fixtures.fixture import build_fixture, fixture_id
+    from station.fixture_use import from_sim_truth
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    with RecordStore(f"sqlite:///{data_dir / 'records.sqlite'}") as store:
+        for units, seed in bays:
+            settings = BaySettings(units=units, seed=seed, modbus_port=0)
+            model = from_sim_truth(build_fixture(settings).truth()).model
+            if store.latest_fixture_model(fixture_id(settings)) is None:  # a restart finds its own
+                store.add_fixture_model(fixture_id(settings), model, "tests (the simulated fixture's truth)")
+
+
 def station_toml(directory: Path, name: str, bays: dict[str, int], speed: float = 6.0, extra: str = "",
-                 seed: int = 1) -> Path:
+                 seed: int = 1, true_models: bool = False) -> Path:
+    """`true_models`: the bays' fixtures are known already (store_true_fixture_models)."""
     recipe = fast_recipe(directory)
+    if true_models:
+        store_true_fixture_models(directory / name, [(units, seed + i) for i, units in enumerate(bays.values())])
     lines = ["[station]", f'name = "{name}"', f'data_dir = "{directory / name}"', f'recipe = "{recipe}"',
              f"speed = {speed}", "shutdown_grace_s = 120", extra]
     for i, (bay, units) in enumerate(bays.items()):

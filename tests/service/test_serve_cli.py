@@ -21,7 +21,7 @@ pytestmark = pytest.mark.timeout(300)
 def serve(tmp_path, name: str):
     serials = [f"NTS{name[-1].upper()}00000{i}" for i in (1, 2)]
     (tmp_path / "q.csv").write_text("\n".join(serials) + "\n")
-    cfg = station_toml(tmp_path, name, {"bay-1": 2}, extra=f'[queue]\nfile = "{tmp_path}/q.csv"')
+    cfg = station_toml(tmp_path, name, {"bay-1": 2}, true_models=True, extra=f'[queue]\nfile = "{tmp_path}/q.csv"')
     log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115 - the child's output, closed below
     p = subprocess.Popen([sys.executable, "-m", "station.cli", "serve", "--config", str(cfg)], cwd=ROOT,
                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)

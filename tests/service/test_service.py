@@ -104,7 +104,7 @@ async def test_the_station_signs_its_chain_head_at_start_and_every_interval(tmp_
 
 
 async def test_commands_are_checked_and_refusals_say_why(tmp_path):
-    svc = await started(station_toml(tmp_path, "st-c", {"bay-1": 2}))
+    svc = await started(station_toml(tmp_path, "st-c", {"bay-1": 2}, true_models=True))
     try:
         cases = [({"type": "start", "bay": "bay-9", "serials": ["NTQ0000001"]}, "no bay 'bay-9'"),
                  ({"type": "start", "bay": "bay-1", "serials": ["bad serial"]}, "does not match"),
@@ -138,7 +138,7 @@ async def test_commands_are_checked_and_refusals_say_why(tmp_path):
 
 
 async def test_a_plate_cut_off_is_recorded_interrupted_at_the_next_start_and_the_units_retest(tmp_path):
-    path = station_toml(tmp_path, "st-k", {"bay-1": 2})
+    path = station_toml(tmp_path, "st-k", {"bay-1": 2}, true_models=True)
     svc = await started(path)
     serials = ["NTK0000001", "NTK0000002"]
     await svc.execute({"id": "s1", "type": "start", "bay": "bay-1", "serials": serials, "batch_id": "b-1"})
@@ -181,7 +181,7 @@ async def test_a_plate_cut_off_is_recorded_interrupted_at_the_next_start_and_the
 
 
 async def test_shutdown_lets_the_cycle_in_hand_finish(tmp_path):
-    svc = await started(station_toml(tmp_path, "st-g", {"bay-1": 2}))
+    svc = await started(station_toml(tmp_path, "st-g", {"bay-1": 2}, true_models=True))
     await svc.execute({"id": "s", "type": "start", "bay": "bay-1", "serials": ["NTG0000001", "NTG0000002"]})
     bay = svc.bays["bay-1"]
     await wait_for(lambda: bay.step and bay.step["index"] >= 4, 60, "the run to get going")
@@ -223,7 +223,7 @@ def test_a_dashboard_without_a_token_is_refused_before_anything_starts(tmp_path)
 
 
 async def test_an_estop_faults_the_bay_until_a_technician_resets_it(tmp_path):
-    svc = await started(station_toml(tmp_path, "st-e", {"bay-1": 2}))
+    svc = await started(station_toml(tmp_path, "st-e", {"bay-1": 2}, true_models=True))
     try:
         await svc.execute({"id": "s", "type": "start", "bay": "bay-1", "serials": ["NTE0000001", "NTE0000002"]})
         bay = svc.bays["bay-1"]
@@ -245,7 +245,7 @@ async def test_an_estop_faults_the_bay_until_a_technician_resets_it(tmp_path):
 async def test_an_operators_plate_holds_the_bay_until_she_clears_it_and_her_abort_is_never_requeued(tmp_path):
     """The station's own queue (the demo's feeder) must not take a bay whose plate the operator has not let
     go: a hand-started plate that finished, or one she aborted. `clear` lets go; a shutdown's abort is not hers."""
-    svc = await started(station_toml(tmp_path, "st-h", {"bay-1": 2}))
+    svc = await started(station_toml(tmp_path, "st-h", {"bay-1": 2}, true_models=True))
     bay = svc.bays["bay-1"]
     try:
         ack = await svc.execute({"id": "go", "type": "start", "bay": "bay-1", "serials": ["NTH0000001"],
