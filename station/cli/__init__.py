@@ -22,6 +22,7 @@ __all__ = ["EXIT_NOT_PASSED", "EXIT_OK", "EXIT_STDOUT_CLOSED", "EXIT_USAGE", "bu
 
 
 CORE_COMMANDS = ("run", "recipe", "unit", "analyze")  # their modules import nothing heavy to build a parser
+OTHER_COMMANDS = ("gimbal", "fixture", "records", "serve", "demo", "web", "users")  # each module's one command
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
@@ -38,12 +39,16 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     recipe.add_parser(sub)
     unit.add_parser(sub)
     analyze.add_parser(sub)
-    if argv is not None and _command(argv) in CORE_COMMANDS:
+    command = _command(argv) if argv is not None else None
+    if command in CORE_COMMANDS:
         return p
-    from station.cli import demo, fixture, gimbal, records, serve, users, web
+    import importlib
 
-    for module in (gimbal, fixture, records, serve, demo, web, users):
-        module.add_parser(sub)
+    # a named command builds its own parser only: each module imports what its command runs on (records and
+    # users import sqlalchemy and fastapi, ~1 s of CPU), and tests start these commands by the hundred
+    names = [command] if command in OTHER_COMMANDS else OTHER_COMMANDS
+    for name in names:
+        importlib.import_module(f"station.cli.{name}").add_parser(sub)
     return p
 
 

@@ -126,3 +126,30 @@ def test_the_command_in_process_leaves_sigpipe_alone(capsys):
     assert main(["recipe", "check", str(STANDARD)]) == 0
     assert signal.getsignal(signal.SIGPIPE) == before
     assert capsys.readouterr().out
+
+
+def test_a_named_command_builds_only_its_own_parser():
+    """`station records ...` and `station users ...` import sqlalchemy and fastapi to build their parsers; a
+    command that needs neither must not pay for them (tests start commands by the hundred). `station --help`
+    and an unknown command still see every command."""
+    import subprocess
+
+    probe = ("import json, sys; from station.cli import build_parser; p = build_parser(sys.argv[1:]); "
+             "heavy = ('fastapi', 'sqlalchemy', 'db.store', 'web.app'); "
+             "print(json.dumps([sorted(m for m in heavy if m in sys.modules), "
+             "sorted(p._subparsers._group_actions[0].choices)]))")
+
+    def probe_for(*argv):
+        out = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True, text=True, check=True)
+        return json.loads(out.stdout)
+
+    core = ["analyze", "recipe", "run", "unit"]
+    for command in ("run", "gimbal", "fixture", "serve", "demo", "web"):
+        heavy, names = probe_for(command, "--help")
+        assert heavy == [], (command, heavy)
+        assert names == sorted({*core, command}), (command, names)
+    heavy, names = probe_for("records", "verify")
+    assert "sqlalchemy" in heavy and names == sorted([*core, "records"])
+    everything = sorted([*core, "gimbal", "fixture", "records", "serve", "demo", "web", "users"])
+    assert probe_for()[1] == everything
+    assert probe_for("no-such-command")[1] == everything
