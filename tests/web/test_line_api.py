@@ -154,10 +154,16 @@ def bay_of(view: dict, station: str = "st1", bay: str = "A") -> dict | None:
     return None
 
 
+OFFLINE_AFTER_S = 0.6  # for the tests of going offline (marked `offline_after`)
+
+
 @pytest.fixture
-def line(web_store):
-    """A dashboard whose stations go offline after 0.6 s of silence, and a scripted station on it."""
-    with live_dashboard(web_store, offline_after_s=0.6) as (base, app):
+def line(web_store, request):
+    """A dashboard and a scripted station on it. Its stations go offline after 30 s of silence, or after 0.6 s
+    for a test marked `offline_after`: a script of a dozen requests takes longer than 0.6 s on a loaded host
+    (its station then went offline mid-test and a start was refused with 409)."""
+    short = request.node.get_closest_marker("offline_after") is not None
+    with live_dashboard(web_store, offline_after_s=OFFLINE_AFTER_S if short else 30.0) as (base, app):
         st = ScriptedStation(base, station_token(app))
         yield base, app, st
         st.close()
@@ -356,6 +362,7 @@ def test_dispatchers_add_work_to_the_answer(line):
     assert seen == ["st1"] * 3
 
 
+@pytest.mark.offline_after
 def test_station_goes_offline_after_offline_after_s(line):
     base, _app, st = line
     olga = login(base, "olga")  # first: its password hashing may take longer than 0.6 s on a loaded host
@@ -379,6 +386,7 @@ def test_station_goes_offline_after_offline_after_s(line):
     assert bay_of(olga.get("/api/v1/line").json())["state"] == "idle"
 
 
+@pytest.mark.offline_after
 def test_sse_delivers_a_change_within_a_second(line):
     base, _app, st = line
     st.report()
