@@ -28,7 +28,9 @@ from station.motion_limits import trapezoid_time
 
 pytestmark = pytest.mark.timeout(30)
 
-SPEED = 20.0
+# a wall-paced clock: a host's stall costs SPEED times its length in simulated time. At 20 a 30 ms stall under
+# two busy loops made a move's arrival 0.6 s late; at 5 it takes 120 ms
+SPEED = 5.0
 WALL = 5.0  # wall-clock bound on any single wait in these tests
 
 

@@ -111,10 +111,12 @@ async def test_calibrate_first_two_level_steps() -> None:
 
 
 async def test_naks_locked_and_incomplete() -> None:
-    async with bay_and_driver() as (_, drv):
+    # the station's patient floors: with 20 ms ones a loaded host lost the NAK's answer, and the read-back
+    # that settles a lost answer found RAM already equal to the set, so no NAK was seen
+    async with bay_and_driver(min_wall_s=0.5, link_min_wall_s=0.5) as (_, drv):
         cal = await drv.get_cal(0)
         with pytest.raises(UnitNak) as info:
-            await drv.set_cal(cal)
+            await drv.set_cal(dict(cal.values, gyro_bias=(0.125, 0.0)))  # not RAM's: a read-back cannot agree
         assert (info.value.command, info.value.reason) == (Cmd.SET_CAL, Nak.LOCKED)
         await drv.unlock()
         changed = dict(cal.values, gyro_bias=(0.5, -0.25))
