@@ -17,7 +17,7 @@ from fixtures.gimbal import Alarm, Gimbal, GimbalServer
 from station.devices.gimbal import GimbalDriver, GimbalFault, GimbalLatched
 
 pytestmark = pytest.mark.timeout(60)
-SPEED = 20.0
+SPEED = 5.0  # wall-paced: at 20 a host stall of tens of ms is most of a simulated second (docs/performance.md)
 
 
 @pytest.fixture
