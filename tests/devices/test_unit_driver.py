@@ -269,7 +269,9 @@ async def test_calibrate_lost_ack_is_not_resent() -> None:
 
 
 async def test_calibrate_lost_command_is_resent_once() -> None:
-    async with bay_and_driver() as (bay, drv):
+    # on the world's clock: the lost command's timeout then spans a fixed number of the unit's ticks (on a
+    # scaled wall clock a host's stall let a capture's worth pass, and the driver rightly would not re-send)
+    async with bay_and_driver(world_clock=True, min_wall_s=0.02, link_min_wall_s=0.02) as (bay, drv):
         fw = bay.units[0].firmware
         handle, ignored = fw.handle, []
 
