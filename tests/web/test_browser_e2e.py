@@ -247,7 +247,8 @@ WATCH_STEPS = """(sel) => {
 def test_operator_scans_starts_watches_and_reads_pass_fail(browser, line, shots):
     ctx, page = login(browser, line.base, "olga", "/operator", shot=shots / "login.png",
                       viewport={"width": 1920, "height": 1080})  # a line PC's screen (docs/dashboard.md)
-    assert "olga" in page.locator("#operator-name").inner_text()
+    # the page fills the name in once its /me call returns: wait for it, as an operator's eye would
+    wait_js(page, "document.getElementById('operator-name').textContent.includes('olga')", 10_000)
     page.locator(f"#serial-{UNITS}").wait_for()
     assert page.locator("input.serial").count() == UNITS  # the plate size the station reported
     assert page.evaluate("document.activeElement.id") == "serial-1"
