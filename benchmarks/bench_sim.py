@@ -4,7 +4,7 @@ units streaming at 500 Hz split between the simulator and the station.
     .venv/bin/python -m benchmarks.bench_sim [--speed 1] [--units 8] [--stream-seconds 20]
 
 The streaming figure runs the simulator as its own `station-sim` process and, in this process, one station
-`UnitDriver` per unit with the engine's stream pump (`since()` every 20 ms into a list of chunks), so each side's
+`UnitDriver` per unit with the engine's stream pump (`since()` every PUMP_WALL_S into a list of chunks), so each side's
 CPU is its own process's: `/proc/<pid>/stat` for the simulator, `getrusage` for the station. The cost is in
 ms of CPU per unit-second of simulated time, the simulated time counted by the units' own ticks.
 """
@@ -24,10 +24,9 @@ from pathlib import Path
 from benchmarks.bench_capacity import ROOT, TICK, proc_cpu
 from fixtures.bay import BaySettings, SimBay
 from station.devices.unit import ALL_CONTENT, UnitDriver
+from station.engine.monitors import PUMP_WALL_S as PUMP_S
 from station.protocol.messages import TICK_HZ
 from tests.simclient import UnitClient, run_procedure
-
-PUMP_S = 0.02  # the engine's stream pump period (station/engine/monitors.py)
 
 
 def cpu_s() -> float:

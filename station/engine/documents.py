@@ -108,6 +108,15 @@ class Subscription:
             await self._ready.wait()
         return self._docs.popleft()
 
+    async def get_all(self) -> list[Document | None]:
+        """Everything queued, once there is something: a busy subscriber's one wake-up per batch, not per page."""
+        while not self._docs:
+            self._ready.clear()
+            await self._ready.wait()
+        docs = list(self._docs)
+        self._docs.clear()
+        return docs
+
     async def __aiter__(self):
         while (doc := await self.get()) is not None:
             yield doc

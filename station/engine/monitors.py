@@ -13,7 +13,7 @@ if TYPE_CHECKING:
     from station.engine.runner import Engine
 
 log = logging.getLogger(__name__)
-PUMP_WALL_S = 0.02  # wall time: it only moves what the readers took, and a stalled world waits for them
+PUMP_WALL_S = 0.1  # wall time: it only moves what the readers took, and a stalled world waits for them
 # On the station's clock (a simulated bay's own time). Both drives' status every 0.2 s: an e-stop or alarm at
 # rest is seen within 0.2 s (the drive itself has already stopped; during a move the move's own polls see it
 # too). At 0.1 s these reads were 1,712 of a plate's ~2,130 Modbus exchanges and a fifth of its CPU.

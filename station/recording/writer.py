@@ -17,7 +17,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import AsyncIterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -52,6 +52,10 @@ class EventPage(Protocol):
 class Document(Protocol):
     @property
     def kind(self) -> str: ...  # "start" | "descriptor" | "event_page" | "stop"; start and stop are dataclasses
+
+
+class Subscription(Protocol):
+    async def get_all(self) -> list[Any]: ...  # the documents queued, a None last at the end
 
 
 _JSON_TYPES = {"number": "number", "integer": "integer", "string": "string", "boolean": "boolean",
@@ -108,20 +112,28 @@ class McapRecorder:
         return self.error is not None
 
     # -- entry points --
-    async def run(self, subscription: AsyncIterable[Document]) -> None:
+    async def run(self, subscription: Subscription) -> None:
         q: queue.SimpleQueue = queue.SimpleQueue()
         worker = threading.Thread(target=self._drain, args=(q,), name=f"mcap:{self.path.name}", daemon=True)
         worker.start()
         try:
-            async for doc in subscription:
-                q.put(doc)
+            # what queued up meanwhile goes over in one list: a plate's pages came a few hundred a second,
+            # and a wake-up of this task and of the writer's thread per page cost more than the pages' writing
+            while True:
+                docs = await subscription.get_all()
+                end = None in docs
+                if docs := docs[: docs.index(None)] if end else docs:
+                    q.put(docs)
+                if end:
+                    break
         finally:
             q.put(None)
             await asyncio.to_thread(worker.join)
 
     def _drain(self, q: queue.SimpleQueue) -> None:
-        while (doc := q.get()) is not None:
-            self.handle(doc)
+        while (docs := q.get()) is not None:
+            for doc in docs:
+                self.handle(doc)
         self.close()
 
     def handle(self, doc: Document) -> None:
