@@ -59,6 +59,8 @@ class StreamBuffer:
     def __init__(self, max_seconds: float = 600.0) -> None:
         self.capacity = max(1, int(max_seconds * TICK_HZ))
         self._data: np.ndarray | None = None
+        self._ticks: np.ndarray = np.zeros(0)  # views of _data (_alloc): its tick field
+        self._rows: np.ndarray = np.zeros((0, 0), dtype=np.uint8)  # and its records as rows of bytes
         self._lo = self._hi = 0
         self.content: int | None = None
         self.last_tick: int | None = None
@@ -127,7 +129,7 @@ class StreamBuffer:
         one copy, and the block bookkeeping is on plain ints (a read holds a few blocks: numpy calls on arrays
         that short cost more than they save). Runs whose ticks do not simply increase take the per-block path."""
         c, step = run.count, run.tick_step
-        firsts = run.first_ticks.tolist()
+        firsts = run.first_ticks
         if not firsts:
             return
         start = self.unwrap(firsts[0])
@@ -144,7 +146,7 @@ class StreamBuffer:
             if (gap := d // step - c) > 0:
                 inner_missing, inner_events = inner_missing + gap, inner_events + 1
             starts.append(starts[-1] + d)
-        if careful:
+        if careful or len(firsts) * c > self.capacity:
             for block in run.blocks():
                 self.append(block)
             return
@@ -157,33 +159,53 @@ class StreamBuffer:
                 self.gap_events += 1
         self.missing += inner_missing
         self.gap_events += inner_events
+        n = len(firsts) * c
         if inner_events:
             offsets = np.arange(0, c * step, step, dtype=np.int64)
             ticks = np.add.outer(np.array(starts, dtype=np.int64), offsets).reshape(-1)
         else:
-            ticks = np.arange(start, start + len(firsts) * c * step, step, dtype=np.int64)
+            ticks = np.arange(start, start + n * step, step, dtype=np.int64)
         self._step, self._continuous, self.content = step, True, run.content
         self.last_tick = starts[-1] + (c - 1) * step
-        self.records += len(ticks)
-        self._store(_with_ticks(ticks, run.records, run.content))
+        self.records += n
+        # the ticks, then the records' bytes straight from the wire rows: one copy each, no array in between
+        hi = self._room(n, tick_dtype(run.content))
+        self._ticks[hi : hi + n] = ticks
+        self._rows[hi : hi + n, 8:].reshape(len(firsts), c, -1)[...] = run.record_bytes  # a view: splits axis 0
+        self._commit(n)
 
     def _store(self, rec: np.ndarray) -> None:
         if len(rec) > self.capacity:
             self.evicted += len(rec) - self.capacity
             rec = rec[-self.capacity :]
         n = len(rec)
-        if self._data is None or self._data.dtype != rec.dtype:
-            self._data, self._lo, self._hi = np.empty(max(_MIN_ALLOC, 2 * n), dtype=rec.dtype), 0, 0
+        hi = self._room(n, rec.dtype)
+        self._rows[hi : hi + n] = rec.view(np.uint8).reshape(n, rec.dtype.itemsize)  # bytes: see _copy
+        self._commit(n)
+
+    def _room(self, n: int, dtype: np.dtype) -> int:
+        """Where n (<= capacity) records of `dtype` go next: the storage grown or compacted for them."""
+        if self._data is None or self._data.dtype != dtype:
+            self._alloc(np.empty(max(_MIN_ALLOC, 2 * n), dtype=dtype), 0)
+        assert self._data is not None
         if self._hi + n > len(self._data):
             keep = min(self._hi - self._lo, self.capacity - n)
             self.evicted += self._hi - self._lo - keep
             size = len(self._data)
             if size < 2 * self.capacity:  # still growing: double, up to twice the capacity
                 size = min(2 * self.capacity, max(2 * size, 2 * (keep + n)))
-            fresh = np.empty(size, dtype=rec.dtype) if size != len(self._data) else self._data
+            fresh = np.empty(size, dtype=dtype) if size != len(self._data) else self._data
             fresh[:keep] = self._data[self._hi - keep : self._hi]
-            self._data, self._lo, self._hi = fresh, 0, keep
-        self._data[self._hi : self._hi + n] = rec
+            self._alloc(fresh, keep)
+        return self._hi
+
+    def _alloc(self, data: np.ndarray, live: int) -> None:
+        # views of the storage made once, not per append: its ticks, and its records as rows of bytes
+        self._data, self._lo, self._hi = data, 0, live
+        self._ticks = data["tick"]
+        self._rows = data.view(np.uint8).reshape(len(data), data.dtype.itemsize)
+
+    def _commit(self, n: int) -> None:
         self._hi += n
         if self._hi - self._lo > self.capacity:
             self.evicted += self._hi - self._lo - self.capacity
@@ -196,14 +218,20 @@ class StreamBuffer:
 
     def since(self, tick: int) -> np.ndarray:
         """Records with tick >= `tick` (a copy)."""
-        live = self._live()
-        return live[np.searchsorted(live["tick"], tick, side="left") :].copy()
+        lo, hi = self._lo, self._hi
+        return self._copy(lo + int(self._ticks[lo:hi].searchsorted(tick, side="left")), hi)
 
     def window(self, t0_tick: int, t1_tick: int) -> np.ndarray:
         """Records with t0_tick <= tick < t1_tick (a copy)."""
-        live = self._live()
-        i0, i1 = np.searchsorted(live["tick"], [t0_tick, t1_tick], side="left")
-        return live[i0:i1].copy()
+        lo, hi = self._lo, self._hi
+        i0, i1 = self._ticks[lo:hi].searchsorted([t0_tick, t1_tick], side="left").tolist()
+        return self._copy(lo + i0, lo + i1)
+
+    def _copy(self, i0: int, i1: int) -> np.ndarray:
+        # as bytes: numpy copies a structured array field by field, several times slower for a pump's few records
+        if self._data is None:
+            return self._live()
+        return np.frombuffer(bytearray(self._rows[i0:i1]), dtype=self._data.dtype)
 
     @property
     def first_tick(self) -> int | None:

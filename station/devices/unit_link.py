@@ -7,7 +7,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import os
 from collections import Counter, deque
 from collections.abc import Callable
 from typing import Protocol, Self
@@ -16,6 +15,8 @@ import serial
 
 from station import clock as clk
 from station.devices.port_lock import PortInUse, PortLock
+from station.devices.port_read import fileno, read_available
+from station.devices.read_pacer import pacer
 from station.devices.stream_buffer import StreamBuffer
 from station.protocol.framing import MAX_PAYLOAD, OVERHEAD, Frame, FrameParser, encode_frame
 from station.protocol.messages import CalResultEvent, Cmd, Event, Identity, MessageError, Nak
@@ -23,7 +24,6 @@ from station.protocol.samples import SampleBlock, decode_samples
 
 log = logging.getLogger("station.devices.unit")  # the driver's logger, as before the split
 POLL_S = 0.002  # wall-clock read poll period
-READ_BUDGET = 1 << 18  # bytes taken per wake-up at most
 LINK_MIN_WALL_S = 2.0  # a stream silent this long in wall time is a lost link, however fast the simulation
 STREAM_READ_S = 0.02  # wall-clock read period while only a stream flows (the engine's pump period)
 PACED_READ_MAX = 4096  # bytes: a read bringing more than this is not paced (the stream is fast)
@@ -215,87 +215,91 @@ class UnitLink:
 
     async def _read_loop(self) -> None:
         loop = asyncio.get_running_loop()
-        fd = _fileno(self._ser)
-        readable = True  # woken because the port had bytes (not by a timer): an empty read then means trouble
-        while True:
-            try:
-                data = self._drain(readable)
-            except (serial.SerialException, OSError) as exc:
-                self._port_failed(exc)
-                return
-            now = loop.time()
-            if data:
-                self._last_rx = now
-                self._tail += data
-                del self._tail[:-_TAIL]
-                self._deliver(*self._parser.feed_split(data, Event.SAMPLES), now)
-            elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
-                self._unstick(now)
-            if self._last_frame != self._seen_frame:
-                self._seen_frame, self._frame_clock = self._last_frame, self.clock.now()
-            # silent on the clock (a simulated bay's time: a slow host is not a silent unit) and in wall time
-            if self.streaming and self._link_ok and now - self._last_frame > self.link_min_wall_s and \
-                    self.clock.now() - self._frame_clock > self.link_timeout_s:
-                self._set_link(False, "stream silent")
-            if fd is None:
-                await asyncio.sleep(0 if data else POLL_S)
-            else:
-                readable = await self._wait_input(loop, fd, len(data))
-
-    async def _wait_input(self, loop: asyncio.AbstractEventLoop, fd: int, got: int) -> bool:
-        """Sleep until there is something to read. While only a slow stream flows, read it every STREAM_READ_S
-        (the engine's pump takes samples no more often than that, and a wake-up per write of the unit cost
-        more than the decoding); while an answer is awaited, nothing streams, a read brought much (a pty
-        holds only ~20 KB: a fast simulation would fill it) or the clock is a lockstep one, wake as soon as
-        bytes come."""
-        self._wake = wake = loop.create_future()
-        had_data = 0 < got <= PACED_READ_MAX
-        # a lockstep clock (an in-process world) waits for this read before it goes on: a paced read would stop
-        # the world for STREAM_READ_S of wall time per block, and it writes once per block anyway
-        eager = bool(self._pending) or not self.streaming or self._lockstep
-        if not eager and had_data:
-            timer = loop.call_later(STREAM_READ_S, _resolve, wake)  # _exchange resolves it early
-            self._stats["paced_reads"] += 1
-        else:
-            loop.add_reader(fd, _resolve, wake, True)
-            timer = loop.call_later(STALL_S if self._parser.buffered > 1 else WATCH_S, _resolve, wake)
+        fd = fileno(self._ser)
+        readable: bool | None = True  # woken by the port's bytes: an empty read then means trouble (_wait_input)
         try:
-            return bool(await wake)
+            while True:
+                got = self._service(loop, readable)
+                if fd is None:
+                    await asyncio.sleep(0 if got else POLL_S)
+                else:
+                    readable = await self._wait_input(loop, fd, got)
+        except (serial.SerialException, OSError) as exc:  # a paced read's failure comes through the wake-up
+            self._port_failed(exc)
+
+    def _service(self, loop: asyncio.AbstractEventLoop, readable: bool | None) -> int:
+        """One read of the port, its frames delivered and the link watchdog looked at; the bytes it brought."""
+        assert self._ser is not None  # the read loop reads only an open port
+        data = read_available(self._ser, readable)
+        now = loop.time()
+        if data:
+            self._last_rx = now
+            self._tail += data
+            del self._tail[:-_TAIL]
+            self._deliver(*self._parser.feed_split(data, Event.SAMPLES), now)
+        elif self._parser.buffered > 1 and now - self._last_rx > STALL_S:
+            self._unstick(now)
+        if self._last_frame != self._seen_frame:
+            self._seen_frame, self._frame_clock = self._last_frame, self.clock.now()
+        # silent on the clock (a simulated bay's time: a slow host is not a silent unit) and in wall time
+        if self.streaming and self._link_ok and now - self._last_frame > self.link_min_wall_s and \
+                self.clock.now() - self._frame_clock > self.link_timeout_s:
+            self._set_link(False, "stream silent")
+        return len(data)
+
+    def _eager(self) -> bool:
+        # read as soon as bytes come: an answer is awaited, nothing streams, or a lockstep clock (an in-process
+        # world) waits for this read before it goes on (pacing would stop it for STREAM_READ_S per block)
+        return bool(self._pending) or not self.streaming or self._lockstep
+
+    async def _wait_input(self, loop: asyncio.AbstractEventLoop, fd: int, got: int) -> bool | None:
+        """Sleep until there is something to read. While only a stream flows, the loop's ReadPacer reads the link
+        every STREAM_READ_S, on a grid shared by every link (the engine's pump takes samples no more often than
+        that; a wake-up per write of the unit, or a task's timer per link, cost more than the decoding), empty
+        reads included (the stream goes on; the watchdog tells silence). While an answer is awaited, nothing
+        streams, a read brought much (a pty holds only ~20 KB: a fast simulation would fill it) or the clock is
+        a lockstep one, wake as soon as bytes come. True: woken by the port's bytes, False: by the timer,
+        None: by the pacer or a command (whether the port is readable is not known)."""
+        self._wake = wake = loop.create_future()
+        if not self._eager() and got <= PACED_READ_MAX:
+            paced = pacer(loop, STREAM_READ_S)
+            paced.add(self)
+            try:
+                return await wake  # until the pacer hands the link back, or _exchange wakes it
+            finally:
+                paced.discard(self)
+                self._wake = None
+        loop.add_reader(fd, _resolve, wake, True)
+        timer = loop.call_later(STALL_S if self._parser.buffered > 1 else WATCH_S, _resolve, wake, False)
+        try:
+            return await wake
         finally:
             timer.cancel()
-            if eager or not had_data:
-                loop.remove_reader(fd)
+            loop.remove_reader(fd)
             self._wake = None
+
+    def _paced_read(self) -> bool:
+        """The pacer's read of this link: a pass of its read loop. False, with its task woken, when the link is
+        to be read as soon as bytes come (or its port failed: the task raises that)."""
+        wake = self._wake
+        if wake is None or wake.done():
+            return False
+        loop = asyncio.get_running_loop()
+        try:  # silent for a while: an empty read looks whether the device is gone (it polls readable then)
+            got = self._service(loop, None if loop.time() - self._last_rx > WATCH_S else False)
+        except Exception as exc:  # raised in the task, as if it had read
+            wake.set_exception(exc)
+            return False
+        if got > PACED_READ_MAX or self._eager():
+            _resolve(wake)
+            return False
+        self._stats["paced_reads"] += 1
+        return True
 
     def _poke(self) -> None:
         # a command went out: stop any stream-paced sleep so its answer is read the moment it arrives
         if self._wake is not None:
             _resolve(self._wake)
-
-    def _drain(self, readable: bool = True) -> bytes:
-        # take all that is there (bounded), so a reader woken rarely still keeps up with a fast stream
-        chunks: list[bytes] = []
-        total = 0
-        ser = self._ser
-        assert ser is not None  # the read loop drains only an open port
-        if type(ser) is serial.Serial:  # a tty: read its fd directly, without pyserial's select per call
-            fd: int = ser.fd  # type: ignore[attr-defined]  # pyserial has no stubs: mypy cannot narrow to Serial
-            while total < READ_BUDGET:
-                try:
-                    data = os.read(fd, 65536)
-                except BlockingIOError:
-                    break
-                if not data:  # a tty with VMIN 0 reads empty when idle; pyserial's read tells a device gone
-                    if readable and not chunks and (data := ser.read(65536)):
-                        chunks.append(data)
-                    break
-                chunks.append(data)
-                total += len(data)
-            return b"".join(chunks)
-        while total < READ_BUDGET and (data := ser.read(65536)):  # timeout=0: what is there
-            chunks.append(data)
-            total += len(data)
-        return b"".join(chunks)
 
     def _unstick(self, now: float) -> None:
         # the line is idle and the parser waits for the rest of a frame: the bytes it holds started with a
@@ -371,14 +375,6 @@ class UnitLink:
                 self.on_link_change(ok, reason)
             except Exception:
                 log.exception("link-change callback failed")
-
-
-def _fileno(ser: serial.SerialBase) -> int | None:
-    """The port's file descriptor for the event loop to watch, or None (then the reader polls)."""
-    try:
-        return ser.fileno()
-    except (AttributeError, NotImplementedError, OSError, ValueError, serial.SerialException):
-        return None
 
 
 def _resolve(fut: asyncio.Future, value: object = None) -> None:

@@ -67,29 +67,36 @@ class SampleBlock:
         return self.first_tick + self.tick_step * np.arange(len(self.records), dtype=np.int64)
 
 
-@dataclass(frozen=True, slots=True)
 class SampleRun:
-    """Consecutive SAMPLES blocks of one layout (content, tick step, records per block), decoded together."""
+    """Consecutive SAMPLES blocks of one layout (content, tick step, records per block), decoded together. The
+    blocks stay as their wire bytes, one row each (header, then records): the stream buffer copies the records
+    from there into its own storage in one pass, without an array of records in between."""
 
-    tick_step: int
-    content: int
-    count: int  # records per block
-    first_ticks: np.ndarray  # u32 per block, as on the wire
-    records: np.ndarray  # all blocks' records, oldest first, dtype sample_dtype(content)
+    __slots__ = ("content", "count", "first_ticks", "rows", "tick_step")
+
+    def __init__(self, tick_step: int, content: int, count: int, first_ticks: list[int], rows: np.ndarray) -> None:
+        self.tick_step, self.content, self.count = tick_step, content, count  # count: records per block
+        self.first_ticks = first_ticks  # u32 per block, as on the wire
+        self.rows = rows  # (blocks, payload bytes) uint8
+
+    @property
+    def record_bytes(self) -> np.ndarray:
+        """The records' bytes, (blocks, count, record size) uint8 (a view of the rows)."""
+        size = sample_dtype(self.content).itemsize
+        return self.rows[:, SAMPLES_HEADER.size :].reshape(len(self.rows), self.count, size)
+
+    @property
+    def records(self) -> np.ndarray:
+        """All blocks' records, oldest first, dtype sample_dtype(content) (a copy)."""
+        return np.frombuffer(self.rows[:, SAMPLES_HEADER.size :].tobytes(), dtype=sample_dtype(self.content))
 
     def blocks(self) -> list[SampleBlock]:
-        c = self.count
-        return [SampleBlock(int(t), self.tick_step, self.content, self.records[i * c : (i + 1) * c])
-                for i, t in enumerate(self.first_ticks.tolist())]
+        c, recs = self.count, self.records
+        return [SampleBlock(t, self.tick_step, self.content, recs[i * c : (i + 1) * c])
+                for i, t in enumerate(self.first_ticks)]
 
 
 _ALL_CONTENT = int(Content.RAW | Content.CAL | Content.EULER)
-
-
-@functools.cache
-def _block_dtype(content: int, count: int) -> np.dtype:
-    return np.dtype([("first_tick", "<u4"), ("tick_step", "u1"), ("count", "u1"), ("content", "u1"),
-                     ("records", sample_dtype(content), (count,))])
 
 
 def decode_samples(payloads: list[bytes]) -> tuple[list[SampleRun], list[tuple[bytes, MessageError]]]:
@@ -115,13 +122,12 @@ def decode_samples(payloads: list[bytes]) -> tuple[list[SampleRun], list[tuple[b
         if content == 0 or content & ~_ALL_CONTENT:
             bad += [(g, MessageError(f"SAMPLES: bad content mask {content:#x}")) for g in group]
             continue
-        dt = _block_dtype(content, count)
-        if size != dt.itemsize:
-            need = dt.itemsize - SAMPLES_HEADER.size
+        need = count * sample_dtype(content).itemsize
+        if size != SAMPLES_HEADER.size + need:
             bad += [(g, MessageError(f"SAMPLES: {count} records need {need} bytes, got {size - 7}")) for g in group]
             continue
-        arr = np.frombuffer(b"".join(group), dtype=dt)
-        runs.append(SampleRun(step, content, count, arr["first_tick"].copy(), arr["records"].reshape(-1)))
+        rows = np.frombuffer(b"".join(group), dtype=np.uint8).reshape(len(group), size)
+        runs.append(SampleRun(step, content, count, [int.from_bytes(g[:4], "little") for g in group], rows))
     return runs, bad
 
 
