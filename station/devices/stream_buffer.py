@@ -82,6 +82,7 @@ class StreamBuffer:
 
     def clear(self) -> None:
         self._data, self._lo, self._hi, self.content = None, 0, 0, None
+        self._ticks, self._rows = np.zeros(0), np.zeros((0, 0), dtype=np.uint8)  # let the old storage go
         self._continuous = False
 
     def unwrap(self, tick32: int) -> int:

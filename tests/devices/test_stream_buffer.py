@@ -30,6 +30,18 @@ def test_since_and_window_with_tick_field() -> None:
     assert buf.missing == 0
 
 
+def test_since_and_window_are_writable_copies() -> None:
+    # they are copied as bytes (numpy's structured copy is slow): still the caller's own array
+    buf = StreamBuffer(10)
+    for first in range(100, 200, 10):
+        buf.append(_block(first, 10))
+    for got in (buf.since(150), buf.window(150, 160)):
+        assert got.flags.writeable and got.flags.c_contiguous and got.dtype == buf.since(0).dtype
+        got["ax_raw"] = -1
+        got["tick"] = 0
+    assert buf.window(150, 160)["ax_raw"].tolist() == list(range(150, 160)) and buf.first_tick == 100
+
+
 def test_gaps_are_counted_in_missing_records() -> None:
     buf = StreamBuffer(10)
     buf.append(_block(0, 10, step=5))  # ticks 0..45
