@@ -79,8 +79,7 @@ def _spy(pid: int, out: Path, seconds: float) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-async def streaming(speed: float, units: int, seconds: float, block: bool = True,
-                    profile: Path | None = None) -> dict:
+async def streaming(speed: float, units: int, seconds: float, profile: Path | None = None) -> dict:
     """`seconds` of simulated time with every unit streaming everything at 500 Hz; with `profile`, py-spy
     records both processes meanwhile into profile/station.txt and profile/sim.txt."""
     sim = subprocess.Popen([sys.executable, "-m", "fixtures.cli", "--units", str(units), "--speed", str(speed),
@@ -95,7 +94,7 @@ async def streaming(speed: float, units: int, seconds: float, block: bool = True
         for d in drivers:
             await d.open()
         for d in drivers:
-            await d.stream_start(500, ALL_CONTENT, **({} if block else {"block": False}))
+            await d.stream_start(500, ALL_CONTENT)  # 10 records a frame at 500 Hz (docs/protocol.md)
         last, chunks = [-1] * units, [[] for _ in drivers]
         t_end = time.monotonic() + 1.0 / speed + 0.5  # warm up: the stream running, the buffers allocated
         while time.monotonic() < t_end:
@@ -122,7 +121,7 @@ async def streaming(speed: float, units: int, seconds: float, block: bool = True
         for spy in spies:
             await asyncio.to_thread(spy.wait, 30)
         return {
-            "units": units, "speed": speed, "block_mode": block, "unit_seconds": round(unit_s, 1),
+            "units": units, "speed": speed, "unit_seconds": round(unit_s, 1),
             "wall_s": round(wall, 2),
             "station_cpu_ms_per_unit_s": round(1000 * c_st / unit_s, 2),
             "station_sys_ms_per_unit_s": round(1000 * c_sys / unit_s, 2),  # of which in the kernel
@@ -151,7 +150,6 @@ def main() -> None:
     p.add_argument("--stream-seconds", type=float, default=20)
     p.add_argument("--procedure-speed", type=float, default=20, help="speed of the in-process procedure run")
     p.add_argument("--no-procedure", action="store_true", help="only the streaming figures")
-    p.add_argument("--per-sample", action="store_true", help="also stream without block mode")
     p.add_argument("--profile", type=Path, help="py-spy both sides of the streaming run into this directory "
                    "(py-spy installed in the venv; the profile adds CPU to both figures)")
     a = p.parse_args()
@@ -159,8 +157,6 @@ def main() -> None:
     if not a.no_procedure:
         out["procedure"] = asyncio.run(procedure(a.procedure_speed, 1))
     out["streaming_500hz"] = asyncio.run(streaming(a.speed, a.units, a.stream_seconds, profile=a.profile))
-    if a.per_sample:
-        out["streaming_500hz_per_sample"] = asyncio.run(streaming(a.speed, a.units, a.stream_seconds, block=False))
     print(json.dumps(out, indent=1))
 
 
